@@ -1,7 +1,8 @@
 """Recorder node: writes every topic of the line to RUN_DIR/bag (rosbag2-compatible MCAP).
 
 Subscriptions take the serialized bytes (``raw=True``), so the recorder never decodes a
-sample on the hot path. Chunks are flushed every ``flush_every`` messages, so a killed
+sample on the hot path, and the node's sample loop takes every queued message at each wake
+(no executor callback per message). Chunks are flushed every ``flush_every`` messages, so a killed
 recorder leaves a file that ``gluepump_bringup.bag.recover`` completes. On SIGINT it keeps
 taking messages until none has arrived for a short while (every publisher has already
 waited for its acknowledgements), then closes the bag. A write that fails (a full disk, a
@@ -57,9 +58,8 @@ class RecorderNode(GluepumpNode):
         for topic, msg_type, type_name in topics:
             full_name = self.resolve_topic_name(topic)  # namespace and remaps applied
             self.bag.add_topic(full_name, type_name, SAMPLE_QOS)
-            sub = self.create_subscription(msg_type, topic, self._writer_for(full_name), SAMPLE_QOS, raw=True)
-            if topic != DIAGNOSTICS:
-                self._subs.append((topic, sub))
+            self.sample_subscription(msg_type, topic, self._writer_for(full_name), qos=SAMPLE_QOS, raw=True,
+                                     needs_publisher=topic != DIAGNOSTICS)
 
     def _writer_for(self, full_name: str):
         def write(serialized: bytes) -> None:
@@ -80,7 +80,7 @@ class RecorderNode(GluepumpNode):
         """Take what is still in flight, then close the bag."""
         start = time.monotonic()
         while time.monotonic() - self.last_message < DRAIN_QUIET_S and time.monotonic() - start < DRAIN_MAX_S:
-            self.executor.spin_once(timeout_sec=0.05)
+            self.serve_samples(0.05)
         try:
             self.bag.close()
         except OSError as exc:

@@ -1,12 +1,16 @@
 """Setpoint node: publishes the scenario's desired flow yd(t) and its derivatives on setpoint.
 
 lockstep: one setpoint per /clock tick, stamped with it. realtime: a wall-clock timer at the
-sample time, once per state sample, t counted from the first state sample. The parameter ``setpoint.value`` changes
+sample time, t counted from the first state sample; after that sample the node stops taking
+state (the sample index follows from its own clock), so the line's busiest topic has one
+reader fewer. The parameter ``setpoint.value`` changes
 the setpoint at run time (a smooth step from the current value); a value that is not a finite
 flow in [0, setpoint.max_flow] is refused with the reason and the old setpoint stays.
 """
 
 from __future__ import annotations
+
+import time
 
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -35,10 +39,11 @@ class SetpointNode(GluepumpNode):
         self.t0_ns: int | None = None
         self.k = 0
         self.last_emitted: int | None = None
+        self.wall0 = 0.0
         if self.mode == "lockstep":
             self.sample_subscription(ClockMsg, CLOCK, self.on_clock)
         else:
-            self.sample_subscription(JointState, STATE, self.on_state)
+            self.state_sub = self.sample_subscription(JointState, STATE, self.on_state)
             self.create_sample_timer(self.dt, self.tick)
 
     def time_of(self, stamp_ns: int) -> float:
@@ -55,13 +60,16 @@ class SetpointNode(GluepumpNode):
         self.emit(stamp)
 
     def on_state(self, msg: JointState) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        if self.t0_ns is None:
-            self.t0_ns = stamp
-        self.k = sample_index(stamp - self.t0_ns, self.dt)
+        if self.t0_ns is None:  # the first sample starts the clock
+            self.t0_ns = stamp_to_ns(msg.header.stamp)
+            self.wall0 = time.monotonic()
+            self.stop_taking(self.state_sub)
 
     def tick(self) -> None:
-        if self.t0_ns is not None and self.k != self.last_emitted:
+        if self.t0_ns is None:
+            return
+        self.k = int((time.monotonic() - self.wall0) / self.dt)
+        if self.k != self.last_emitted:
             self.last_emitted = self.k
             self.emit(self.t0_ns + sample_stamp_ns(self.k, self.dt))
 

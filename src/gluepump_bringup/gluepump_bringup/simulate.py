@@ -91,7 +91,9 @@ def format_table(metrics: dict) -> str:
     keys = ("iae", "settling_time_s", "overshoot_pct", "steady_state_error", "envelope_violations",
             "eps_max_abs", "u_max_abs", "u_total_variation", "eso1_rms_error", "eso2_rms_error", "status")
     width = max(len(k) for k in keys)
-    lines = [f"{metrics['scenario']} / {metrics['controller']} ({metrics['mode']}, {metrics['duration_s']:g} s)"]
+    duration = metrics.get("duration_s")
+    length = "no samples" if duration is None else f"{duration:g} s"  # a run without a readable bag
+    lines = [f"{metrics['scenario']} / {metrics['controller']} ({metrics['mode']}, {length})"]
     for key in keys:
         value = metrics[key]
         text = "null" if value is None else (f"{value:.6g}" if isinstance(value, float) else str(value))

@@ -12,6 +12,7 @@ scenario keys become dotted names, e.g. ``observers.w1``). Each is declared with
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -25,8 +26,10 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_dict_from_yaml_file, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -75,6 +78,9 @@ DESCRIPTIONS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "gains.tau": ("dynamic-surface filter time constant tau, s (run-time settable)", (1e-6, 10.0)),
 }
 
+#: how often the executor serves what is not on the sample path (parameters, diagnostics), s
+SERVICE_PERIOD_S = 0.05
+
 #: longest a stopping node waits, in total, for its readers to acknowledge what it published
 ACK_WAIT_S = 1.5
 
@@ -120,6 +126,42 @@ def describe(name: str, read_only: bool) -> ParameterDescriptor:
     return desc
 
 
+class ServedByNodeLoop(CallbackGroup):
+    """The callback group of the sample subscriptions: executors leave them to the node's
+    own loop (``GluepumpNode.serve_samples``)."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+class SampleTimer:
+    """Due times of a wall-clock sample timer (``GluepumpNode.create_sample_timer``)."""
+
+    def __init__(self, period: float, callback) -> None:
+        self.period = period
+        self.callback = callback
+        self.due: float | None = None
+
+    def wait_time(self, now: float) -> float:
+        if self.due is None:
+            self.due = now + self.period
+        return max(0.0, self.due - now)
+
+    def run_if_due(self, now: float) -> None:
+        if self.due is None:
+            self.due = now + self.period
+        if now < self.due - 0.5 * self.period:
+            return  # an expiry that came early (the events executor delivers missed ones at once)
+        self.due = now + self.period if now > self.due + 5 * self.period else self.due + self.period
+        self.callback()
+
+
 class GluepumpNode(Node):
     """Base of every gluepump node. Subclasses call ``super().__init__(name)`` and then
     create their publishers with ``self.sample_publisher`` and subscriptions as usual."""
@@ -141,7 +183,14 @@ class GluepumpNode(Node):
         self.diag_values: dict[str, str] = {}
         self.hardware_id = "gluepump-sim"
         self._pubs: dict[str, Any] = {}
-        self._subs: list[tuple[str, Any]] = []
+        self._subs: list[tuple[str, Any]] = []  # subscriptions whose publisher readiness waits for
+        self._taken: list[Any] = []  # sample subscriptions, served by serve_samples
+        self._sample_timer: SampleTimer | None = None
+        self._own_loop = executor_kind() == "loop"
+        self._loop_group = ServedByNodeLoop()
+        self._wait_set: Any = None
+        self._dropped: list[Any] = []
+        self._wait_set_size = 0
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         diag_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diag_qos)
@@ -181,34 +230,96 @@ class GluepumpNode(Node):
         return None if not params else f"{params[0].name}: this node takes no run-time changes"
 
     # ---- topics ------------------------------------------------------------------------
-    def create_sample_timer(self, period: float, callback) -> Any:
-        """A wall-clock timer at the sample rate that never bursts: after a stall the
-        EventsExecutor delivers every missed expiry at once; those come too early and are
-        dropped here, so a late node resumes at the rate instead of flooding its readers."""
-        state = {"due": None}
-
-        def gated() -> None:
-            now = time.monotonic()
-            due = state["due"]
-            if due is not None and now < due - 0.5 * period:
-                return  # a catch-up expiry
-            state["due"] = now + period if due is None or now > due + 5 * period else due + period
-            callback()
-
-        return self.create_timer(period, gated, clock=self._wall)
+    def create_sample_timer(self, period: float, callback) -> None:
+        """A wall-clock timer at the sample rate that never bursts: after a stall of more than
+        five periods it resumes at the rate from now instead of flooding its readers with
+        catch-up samples (shorter stalls are caught up, so the count keeps to wall time).
+        One per node; the node's sample loop runs it (``serve_samples``)."""
+        if self._sample_timer is not None:
+            raise RuntimeError(f"{self.node_key}: one sample timer per node")
+        self._sample_timer = SampleTimer(period, callback)
+        if not self._own_loop:  # GLUEPUMP_EXECUTOR=events: the executor fires it
+            self.create_timer(period, lambda: self._sample_timer.run_if_due(time.monotonic()), clock=self._wall)
 
     def sample_publisher(self, msg_type: type, topic: str):
         pub = self.create_publisher(msg_type, topic, SAMPLE_QOS)
         self._pubs[topic] = pub
         return pub
 
-    def sample_subscription(self, msg_type: type, topic: str, callback) -> Any:
-        """Lockstep needs every sample (deep queue); realtime control needs only the newest
-        one, so a node that fell behind never works through stale samples."""
-        qos = SAMPLE_QOS if self.mode == "lockstep" else LATEST_QOS
-        sub = self.create_subscription(msg_type, topic, callback, qos)
-        self._subs.append((topic, sub))
+    def sample_subscription(self, msg_type: type, topic: str, callback, qos: QoSProfile | None = None,
+                            raw: bool = False, needs_publisher: bool = True) -> Any:
+        """A subscription on the sample path, served by the node's own loop.
+
+        Lockstep needs every sample (deep queue); realtime control needs only the newest
+        one, so a node that fell behind never works through stale samples. ``qos``
+        overrides that (the recorder keeps every sample in both modes); ``raw`` hands the
+        callback the serialized bytes. ``needs_publisher``: readiness waits for a publisher.
+        """
+        if qos is None:
+            qos = SAMPLE_QOS if self.mode == "lockstep" else LATEST_QOS
+        group = self._loop_group if self._own_loop else None
+        sub = self.create_subscription(msg_type, topic, callback, qos, callback_group=group, raw=raw)
+        self._taken.append(sub)
+        if needs_publisher:
+            self._subs.append((topic, sub))
         return sub
+
+    def stop_taking(self, sub: Any) -> None:
+        """Drop a sample subscription for good (its publisher then has one reader fewer)."""
+        self._taken = [s for s in self._taken if s is not sub]
+        self._subs = [(t, s) for t, s in self._subs if s is not sub]
+        self._dropped.append(sub)  # destroyed after the take that may be using it
+
+    # ---- the sample loop ---------------------------------------------------------------
+    def serve_samples(self, max_wait: float) -> int:
+        """Wait up to ``max_wait`` s (less if the sample timer is due sooner) for samples,
+        take every one that is queued, then run the sample timer if it is due. Returns the
+        number of samples taken.
+
+        rclpy's executors cost 45-100 us per callback here (bench/); taking the queued
+        samples straight from the subscriptions costs about half, and waiting on a wait
+        set of the sample subscriptions alone is cheaper than the executor's full one.
+        """
+        timer = self._sample_timer
+        if timer is not None:
+            max_wait = min(max_wait, timer.wait_time(time.monotonic()))
+        if self._taken and max_wait > 0.0:
+            self._wait_for_samples(max_wait)
+        elif max_wait > 0.0:
+            time.sleep(max_wait)
+        taken = self.take_samples()
+        while self._dropped:
+            self.destroy_subscription(self._dropped.pop())
+        if timer is not None:
+            timer.run_if_due(time.monotonic())
+        return taken
+
+    def take_samples(self) -> int:
+        """Run the callback of every queued sample, subscription by subscription."""
+        taken = 0
+        for sub in self._taken:
+            handle = sub.handle
+            while True:
+                with handle:
+                    got = handle.take_message(sub.msg_type, sub.raw)
+                if got is None:
+                    break
+                taken += 1
+                sub.callback(got[0])
+        return taken
+
+    def _wait_for_samples(self, timeout: float) -> None:
+        # one wait set for the node's life (a new one per wait costs twice as much)
+        if self._wait_set is None or self._wait_set_size != len(self._taken):
+            self._wait_set = _rclpy.WaitSet(len(self._taken), 0, 0, 0, 0, 0, self.context.handle)
+            self._wait_set_size = len(self._taken)
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(self.context.handle)
+            self._wait_set.clear_entities()
+            for sub in self._taken:
+                stack.enter_context(sub.handle)  # kept alive while the wait set holds it
+                self._wait_set.add_subscription(sub.handle)
+            self._wait_set.wait(int(timeout * 1e9))
 
     def publish(self, topic: str, msg: Any) -> None:
         self._pubs[topic].publish(msg)
@@ -313,8 +424,17 @@ def run_node(factory, argv: list[str] | None = None) -> int:
         node = factory(params_file_from_argv(argv))
         executor = make_executor()
         executor.add_node(node)
-        while not node.done and stop["signal"] is None:
-            executor.spin_once(timeout_sec=0.05)
+        if node._own_loop:
+            next_service = 0.0
+            while not node.done and stop["signal"] is None:
+                node.serve_samples(SERVICE_PERIOD_S)
+                now = time.monotonic()
+                if now >= next_service:  # parameters, diagnostics, lockstep watchdog
+                    executor.spin_once(timeout_sec=0.0)
+                    next_service = now + SERVICE_PERIOD_S
+        else:
+            while not node.done and stop["signal"] is None:
+                executor.spin_once(timeout_sec=0.05)
         node.on_stop()
         code = node.exit_code
         node.finish()
@@ -330,11 +450,21 @@ def run_node(factory, argv: list[str] | None = None) -> int:
     return code
 
 
+def executor_kind() -> str:
+    """GLUEPUMP_EXECUTOR: ``loop`` (default) or ``events``, ``single`` (for comparison)."""
+    kind = os.environ.get("GLUEPUMP_EXECUTOR", "loop")
+    if kind not in ("loop", "events", "single"):
+        raise ValueError(f"GLUEPUMP_EXECUTOR must be loop, events or single, got {kind!r}")
+    return kind
+
+
 def make_executor():
-    """rclpy's experimental EventsExecutor by default (3x less overhead per callback than
-    SingleThreadedExecutor, measured in bench/), driven by spin_once only: its spin() stalls in
-    these wheels. GLUEPUMP_EXECUTOR=single selects the SingleThreadedExecutor."""
-    if os.environ.get("GLUEPUMP_EXECUTOR", "events") == "events":
+    """``loop`` (default): each node serves its sample subscriptions and sample timer itself
+    (``serve_samples``); a SingleThreadedExecutor, spun every SERVICE_PERIOD_S, serves the rest
+    (parameter services, diagnostics). ``events``: rclpy's experimental EventsExecutor runs
+    everything, driven by spin_once only (its spin() stalls in these wheels); ``single``: the
+    SingleThreadedExecutor runs everything. bench/ measures the three."""
+    if executor_kind() == "events":
         from rclpy.experimental import EventsExecutor
 
         return EventsExecutor()
