@@ -262,3 +262,53 @@ def test_a_full_disk_is_reported_when_it_happens_and_the_bag_so_far_survives(tmp
         subprocess.run(["umount", str(bag_dir)], capture_output=True)
     recovered = read_bag(saved)  # what was flushed before the disk filled
     assert len(recovered["/gluepump/state"]) > 100
+
+
+def test_at_1khz_for_60_s_every_published_message_is_in_the_bag(tmp_path):
+    """The record, realtime at the paper's 1 kHz for 60 s of gmd-a (6 node processes on this
+    machine's cores). Every node reports, per topic, how many messages it published and the
+    sum of their stamps; the bag, read by mcap-ros2-support, must hold exactly those (same
+    count, same stamp sum), and the plant's topics every sample index exactly once."""
+    out = tmp_path / "run"
+    duration, dt = 60.0, 0.001
+    code, metrics, stderr = finish(start_run(out, "--scenario", "gmd-a", "--mode", "realtime",
+                                             "--duration", str(duration)), timeout=600)
+    assert metrics["status"] == "ok", (metrics["status"], metrics.get("failure"), stderr[-2000:])
+    assert code == 0 and metrics["messages_lost"] == 0, metrics["messages_recorded"]
+    reports = [json.loads(p.read_text()) for p in sorted((out / "nodes").glob("*.json"))]
+    published: dict[str, tuple[int, int]] = {}
+    for report in reports:
+        for topic, count in report["published"].items():
+            name = topic if topic.startswith("/") else f"/gluepump/{topic}"
+            published[name] = (count, report["published_stamp_sum_ns"][topic])
+    recorded = {t: v for t, v in decode_bag(out / "bag")["messages"].items() if not t.endswith("diagnostics")}
+    assert set(published) == set(recorded)
+    samples = round(duration / dt)
+    for topic, msgs in recorded.items():
+        stamps = [msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec for _, msg in msgs]
+        assert (len(stamps), sum(stamps)) == published[topic], topic
+        if topic in ("/gluepump/flow", "/gluepump/state", "/gluepump/plant/truth", "/gluepump/inverter/frequency"):
+            t0 = min(stamps)
+            assert sorted(round((s - t0) / 1e6) for s in stamps) == list(range(samples)), topic
+
+
+def test_the_fastdds_profile_the_bringup_gives_the_nodes_parses(tmp_path, monkeypatch):
+    """config/fastdds.xml (writers' heartbeat 50 ms) is loaded by Fast DDS without a parser
+    error, and the bringup hands it to every node unless the user named a profile."""
+    from gluepump_bringup.run import FASTDDS_PROFILE, node_env
+
+    monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE", raising=False)
+    monkeypatch.delenv("FASTDDS_DEFAULT_PROFILES_FILE", raising=False)
+    env = node_env()
+    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE)
+    script = ("import rclpy; from rclpy.node import Node; from std_msgs.msg import String; rclpy.init(); "
+              "Node('profile_check').create_publisher(String, 'x', 10); print('ok')")
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == "ok" and "XMLPARSER" not in done.stderr, done.stdout + done.stderr  # Fast DDS logs to stdout
+    broken = tmp_path / "broken.xml"  # the check above can fail: a bad profile is reported
+    broken.write_text(FASTDDS_PROFILE.read_text().replace("<times>", "<times><noSuchTag>1</noSuchTag>"))
+    done = subprocess.run([sys.executable, "-c", script], env={**env, "FASTRTPS_DEFAULT_PROFILES_FILE": str(broken)},
+                          capture_output=True, text=True, timeout=60)
+    assert "XMLPARSER" in done.stdout + done.stderr
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(broken))
+    assert node_env()["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(broken)  # the user's profile wins

@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
@@ -36,6 +37,10 @@ from gluepump_plant.messages import (
 from gluepump_plant.node_base import GluepumpNode, run_node
 
 SAMPLE_TOPICS = (FLOW, STATE, TRUTH, SETPOINT, ESO1, ESO2, COMMAND, FREQUENCY, STATUS)
+#: the recorder's side of the sample topics: as the publishers' (SAMPLE_QOS), but 10 s deep at
+#: 1 kHz, so a recorder starved of CPU for a while catches up instead of losing samples
+RECORDER_QOS = QoSProfile(history=SAMPLE_QOS.history, depth=10_000, reliability=SAMPLE_QOS.reliability,
+                          durability=SAMPLE_QOS.durability)
 DRAIN_QUIET_S = 0.3
 DRAIN_MAX_S = 5.0
 
@@ -58,7 +63,7 @@ class RecorderNode(GluepumpNode):
         for topic, msg_type, type_name in topics:
             full_name = self.resolve_topic_name(topic)  # namespace and remaps applied
             self.bag.add_topic(full_name, type_name, SAMPLE_QOS)
-            self.sample_subscription(msg_type, topic, self._writer_for(full_name), qos=SAMPLE_QOS, raw=True,
+            self.sample_subscription(msg_type, topic, self._writer_for(full_name), qos=RECORDER_QOS, raw=True,
                                      needs_publisher=topic != DIAGNOSTICS)
 
     def _writer_for(self, full_name: str):

@@ -176,6 +176,7 @@ class GluepumpNode(Node):
         self.record = bool(self.config.get("record", False))
         self.run_dir = Path(self.config["run_dir"]) if self.config.get("run_dir") else None
         self.published: Counter[str] = Counter()
+        self.published_stamp_sum: Counter[str] = Counter()
         self.done = False
         self.exit_code = 0
         self.diag_level = DiagnosticStatus.OK
@@ -322,8 +323,15 @@ class GluepumpNode(Node):
             self._wait_set.wait(int(timeout * 1e9))
 
     def publish(self, topic: str, msg: Any) -> None:
+        """Publish and count; the sum of the stamps published (ns) goes to the node's report,
+        so a reader of the bag can check that the very messages sent are there, not only as
+        many."""
         self._pubs[topic].publish(msg)
         self.published[topic] += 1
+        header = getattr(msg, "header", None)
+        stamp = header.stamp if header is not None else getattr(msg, "clock", None)
+        if stamp is not None:
+            self.published_stamp_sum[topic] += stamp.sec * 1_000_000_000 + stamp.nanosec
 
     def ready(self) -> bool:
         """Every subscription has its publisher and every publisher all its subscribers."""
@@ -375,7 +383,8 @@ class GluepumpNode(Node):
         """Called once when the spin loop ends, before ``finish`` (a driver stops its pump here)."""
     def report(self) -> dict[str, Any]:
         """What the node writes to RUN_DIR/nodes/<name>.json at the end."""
-        return {"node": self.node_key, "published": dict(self.published), "exit_code": self.exit_code}
+        return {"node": self.node_key, "published": dict(self.published),
+                "published_stamp_sum_ns": dict(self.published_stamp_sum), "exit_code": self.exit_code}
 
     def finish(self) -> None:
         """Wait until every reader acknowledged every sample, then write the report."""
