@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
 # ruff: noqa: E501  (markdown table rows are long lines)
 """The node graph: lockstep real-time factor, realtime jitter and latency, CPU per node, and
-the recorder's throughput, each with GLUEPUMP_EXECUTOR=events (default) and =single.
+the recorder's throughput, each with GLUEPUMP_EXECUTOR=loop (default: every node serves its
+sample subscriptions and timer itself), =events (rclpy's EventsExecutor runs everything) and
+=single (the SingleThreadedExecutor runs everything).
 
     .venv/bin/python bench/bench_graph.py [--quick] [--out DIR]
 
@@ -251,7 +253,7 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
     seconds = 0.5 if quick else 2.0
     base_domain = 91
     res: dict = {"lockstep": [], "realtime": [], "recorder": [], "realtime_scenario": realtime_scenario}
-    for i, executor in enumerate(("events", "single")):
+    for i, executor in enumerate(("loop", "events", "single")):
         print(f"[bench_graph] lockstep case2-sine {lock_d:g} s, executor {executor}", file=sys.stderr, flush=True)
         res["lockstep"].append(run_graph_cli("case2-sine", "lockstep", lock_d, executor,
                                              out / f"lockstep-{executor}", base_domain + i))
@@ -306,7 +308,7 @@ def table(res: dict) -> str:
         lines.append(f"| {r['mode']} {r['scenario']} | {r['executor']} | " + " | ".join(cells) + " |")
     secs = next((r["seconds_per_rate"] for r in res["recorder"] if "seconds_per_rate" in r), 0.0)
     lines += ["", f"Recorder throughput (recorder_node alone; one publisher process; {secs:g} s per rate, "
-              "one topic per rate, the line's QoS: reliable, keep last 1000):", "",
+              "one topic per rate, reliable, the recorder's queue 10 000 deep):", "",
               "| executor | target msg/s | achieved msg/s | published | recorded | lost |", "|---|---:|---:|---:|---:|---:|"]
     for r in res["recorder"]:
         if r.get("error"):
@@ -317,7 +319,7 @@ def table(res: dict) -> str:
     for r in res["recorder"]:
         lines.append("")
         lines.append(f"{r['executor']}: highest rate before the first loss {_f(r['max_clean_rate'], '.0f')} msg/s "
-                     f"(a realtime line sends the recorder 8 sample topics x 1 kHz = 8000 msg/s); recorder CPU during the test "
+                     f"(a realtime line sends the recorder 9 sample topics x 1 kHz = 9000 msg/s); recorder CPU during the test "
                      f"{_f(r['recorder_cpu_pct'], '.0f')} % of one core (over the publisher's whole life, its start-up included).")
     for r in res["realtime"]:
         lines.append(f"Realtime {r['executor']}: {r['messages_recorded']} messages recorded, {r['messages_lost']} lost.")

@@ -8,7 +8,7 @@
 2. headless simulator vs scipy solve_ivp and python-control, at equal accuracy (bench_sim.py)
 3. Monte Carlo of case2-uncertain, 1000 batched runs (gluepump_bringup.montecarlo)
 4. the node graph: lockstep real-time factor, realtime jitter/latency, CPU per node, recorder
-   throughput, EventsExecutor vs SingleThreadedExecutor (bench_graph.py)
+   throughput, the nodes' own sample loop vs EventsExecutor vs SingleThreadedExecutor (bench_graph.py)
 
 --quick runs every benchmark on a tiny size (seconds, for the tests); the numbers are then
 meaningless and the targets are not judged. The raw numbers go to runs/bench-<stamp>.json.

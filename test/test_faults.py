@@ -32,6 +32,7 @@ def controller_harness(tmp_path):
     from rclpy.executors import SingleThreadedExecutor
 
     from gluepump_controller.controller_node import ControllerNode
+    from gluepump_plant.node_base import serve_ready
 
     scenario = Scenario.load("case2-sine")
     # inputs count as stale after 100 ms: far above the feeding gaps of a loaded machine
@@ -54,7 +55,9 @@ def controller_harness(tmp_path):
     def spin(seconds: float) -> None:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.001)
+            executor.spin_once(timeout_sec=0.0005)  # the feeder, and the controller's parameters
+            serve_ready(executor)  # everything else that is ready: the feeder must keep up
+            ctrl.serve_samples(0.0)  # the controller's sample subscriptions and timer
 
     def feed(k: int, yd: float = 10.0, inputs=(m.STATE, m.SETPOINT, m.ESO1, m.ESO2)) -> None:
         stamp = m.sample_stamp_ns(k, scenario.dt)
@@ -304,7 +307,8 @@ def test_the_fastdds_profile_the_bringup_gives_the_nodes_parses(tmp_path, monkey
     script = ("import rclpy; from rclpy.node import Node; from std_msgs.msg import String; rclpy.init(); "
               "Node('profile_check').create_publisher(String, 'x', 10); print('ok')")
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
-    assert done.stdout.strip() == "ok" and "XMLPARSER" not in done.stderr, done.stdout + done.stderr  # Fast DDS logs to stdout
+    # Fast DDS logs its parser errors to stdout
+    assert done.stdout.strip() == "ok" and "XMLPARSER" not in done.stderr, done.stdout + done.stderr
     broken = tmp_path / "broken.xml"  # the check above can fail: a bad profile is reported
     broken.write_text(FASTDDS_PROFILE.read_text().replace("<times>", "<times><noSuchTag>1</noSuchTag>"))
     done = subprocess.run([sys.executable, "-c", script], env={**env, "FASTRTPS_DEFAULT_PROFILES_FILE": str(broken)},

@@ -8,6 +8,15 @@ A node is started as its own process by the bringup::
 Its parameters come from the params file the bringup generated from the scenario (nested
 scenario keys become dotted names, e.g. ``observers.w1``). Each is declared with a descriptor
 (description with units, range, read-only unless the node can change it at run time).
+
+The sample path (subscriptions made with ``sample_subscription``, the ``create_sample_timer``)
+is served by the node's own loop, ``serve_samples``: one wait set of the sample subscriptions,
+every queued sample taken straight from them, the timer run when due. rclpy's executors cost
+45-100 us per callback on these machines; at 1 kHz with six processes on two cores that was
+more CPU than there is, and the recorder fell behind and lost samples. Everything else
+(parameter services, diagnostics) is served by a SingleThreadedExecutor every 50 ms
+(``serve_ready``). ``GLUEPUMP_EXECUTOR=events`` or ``=single`` hands everything to that
+executor instead (for the benchmark).
 """
 
 from __future__ import annotations
@@ -28,7 +37,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, ShutdownException, SingleThreadedExecutor, TimeoutException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_dict_from_yaml_file, parameter_value_to_python
@@ -439,7 +448,7 @@ def run_node(factory, argv: list[str] | None = None) -> int:
                 node.serve_samples(SERVICE_PERIOD_S)
                 now = time.monotonic()
                 if now >= next_service:  # parameters, diagnostics, lockstep watchdog
-                    executor.spin_once(timeout_sec=0.0)
+                    serve_ready(executor)
                     next_service = now + SERVICE_PERIOD_S
         else:
             while not node.done and stop["signal"] is None:
@@ -457,6 +466,21 @@ def run_node(factory, argv: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def serve_ready(executor: SingleThreadedExecutor, most: int = 50) -> int:
+    """Run what is ready in ``executor`` now (at most ``most`` callbacks), without waiting;
+    returns how many ran. Everything off the sample path comes here (parameter services,
+    diagnostics timers and subscriptions), several callbacks per call, so nothing backs up."""
+    for ran in range(most):
+        try:
+            handler, _entity, _node = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+        except (TimeoutException, ShutdownException):
+            return ran
+        handler()
+        if handler.exception() is not None:
+            raise handler.exception()
+    return most
 
 
 def executor_kind() -> str:
