@@ -86,7 +86,9 @@ class ControllerNode(GluepumpNode):
         except ValueError as exc:
             self.refused_setpoints += 1
             self.diag_values["refused_setpoints"] = str(self.refused_setpoints)
-            self.get_logger().warning(f"refused setpoint: {exc}; keeping {self.last_ref}")
+            self.get_logger().warning(  # throttled: the count and the latest reason are on /diagnostics
+                f"refused setpoint: {exc}; keeping {self.last_ref} ({self.refused_setpoints} so far)",
+                throttle_duration_sec=1.0)
             self.set_status(DiagnosticStatus.WARN, f"refused setpoint: {exc}")
             if self.last_ref is None:
                 return

@@ -161,7 +161,10 @@ class PlantNode(GluepumpNode):
     def refuse(self, reason: str) -> None:
         self.refused_commands += 1
         self.diag_values["refused_commands"] = str(self.refused_commands)
-        self.get_logger().warning(f"refused {reason}; keeping the last good command")
+        # at most one log line a second (a log call costs ~5 ms here); every refusal is
+        # counted on /diagnostics, whose message carries the latest reason
+        self.get_logger().warning(f"refused {reason}; keeping the last good command ({self.refused_commands} so far)",
+                                  throttle_duration_sec=1.0)
         self.set_status(DiagnosticStatus.WARN, f"refused {reason}")
 
     # ---- lockstep ---------------------------------------------------------------------
