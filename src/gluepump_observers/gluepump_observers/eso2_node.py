@@ -15,7 +15,15 @@ import numpy as np
 from sensor_msgs.msg import JointState
 
 from gluepump_observers.eso import observers_from_config
-from gluepump_plant.messages import ESO2, FREQUENCY, STATE, eso2_to_msg, frequency_from_msg, state_from_msg
+from gluepump_plant.messages import (
+    ESO2,
+    FREQUENCY,
+    STATE,
+    eso2_to_msg,
+    frequency_from_msg,
+    missed_samples,
+    state_from_msg,
+)
 from gluepump_plant.node_base import GluepumpNode, run_node
 
 
@@ -31,6 +39,8 @@ class Eso2Node(GluepumpNode):
         self.latest: tuple[int, np.ndarray] | None = None
         self.latest_u = 0.0
         self.last_used: int | None = None
+        self.last_measured: np.ndarray | None = None
+        self.held_steps = 0
         if self.mode == "realtime":
             self.create_sample_timer(self.eso.dt, self.tick)
 
@@ -65,9 +75,19 @@ class Eso2Node(GluepumpNode):
         if self.latest is None or self.latest[0] == self.last_used:
             return
         stamp, measured = self.latest
+        if self.last_used is not None:  # samples that never reached us: held measurement and u
+            for _ in range(missed_samples(stamp - self.last_used, self.eso.dt)):
+                self.eso.update(self.last_measured, self.latest_u)
+                self.held_steps += 1
         self.last_used = stamp
         self.publish(ESO2, eso2_to_msg(self.eso.observe(measured), stamp))
         self.eso.update(measured, self.latest_u)
+        self.last_measured = measured
+
+    def report(self) -> dict:
+        out = super().report()
+        out["held_steps"] = self.held_steps  # realtime: observer steps on a held measurement
+        return out
 
 
 def main(args: list[str] | None = None) -> int:

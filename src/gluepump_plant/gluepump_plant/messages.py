@@ -91,6 +91,13 @@ def sample_index(stamp_ns: int, dt: float) -> int:
     return round(stamp_ns / round(dt * 1e9))
 
 
+def missed_samples(delta_ns: int, dt: float, most: int = 100) -> int:
+    """How many samples lie strictly between two stamps ``delta_ns`` apart (0 when they are
+    consecutive), at most ``most``: a realtime node that sees sample k and then k + n steps its
+    filters through the n - 1 it never saw, so their time keeps to the plant's."""
+    return max(0, min(most, sample_index(delta_ns, dt) - 1))
+
+
 def values_to_msg(names: Sequence[str], values: Sequence[float], stamp_ns: int, frame_id: str = "") -> JointState:
     """A JointState carrying ``values`` labelled by ``names``. Refuses NaN and inf."""
     vals = [float(v) for v in values]
