@@ -420,3 +420,28 @@ def test_controller_recovers_after_one_nonfinite_sample(name):
     assert math.isfinite(bad.u)
     later = [ctrl.update(_inp((2 + k) * 1e-3, 9.0)) for k in range(3)]
     assert all(out.status == STATUS_OK and math.isfinite(out.u) for out in later), [o.status for o in later]
+
+
+@pytest.mark.parametrize("name", ["ppc_smdsc", "dsc", "pid"])
+def test_an_update_over_n_samples_equals_n_updates_on_held_inputs(name):
+    """Realtime: a controller that missed samples advances its filter/integrator through them
+    (ControlInput.steps). On held inputs one update with steps=n leaves the state n updates do."""
+    import dataclasses
+
+    gains = {"ppc_smdsc": CASE2, "dsc": {k: CASE2[k] for k in ("k1", "k2", "k3", "tau")},
+             "pid": {"kp": 50.0, "ki": 20.0, "kd": 20.0}}[name]
+    one, many = (make_controller(name, gains, NOMINAL, 1e-3, CommandLimits(), envelope=ENV) for _ in range(2))
+    for ctrl in (one, many):
+        ctrl.update(_inp(0.0, 9.0, x2=3.0))  # a first sample, so the filter has something to catch up on
+    held = _inp(0.004, 9.5, x2=1.0, x3=2.0)
+    first = many.update(held)
+    for _ in range(3):
+        many.update(held)
+    out = one.update(dataclasses.replace(held, steps=4))
+    assert out.u == first.u  # the command is this sample's; only the state catches up
+    state = "integral" if name == "pid" else "_alpha2d"
+    assert getattr(one, state) == pytest.approx(getattr(many, state), rel=1e-12)
+    single = make_controller(name, gains, NOMINAL, 1e-3, CommandLimits(), envelope=ENV)
+    single.update(_inp(0.0, 9.0, x2=3.0))
+    single.update(held)  # steps=1: the state moves by one sample only
+    assert getattr(single, state) != pytest.approx(getattr(one, state), rel=1e-6)

@@ -61,7 +61,7 @@ class Pid(Controller):
             out.terms["u_raw"] < self.limits.u_min and e_r < 0
         )
         if not pushing_out:
-            self.integral += e_r * self.dt
+            self.integral += e_r * self.dt * inp.steps  # held e_r over the samples since the last update
         return out
 
     def _law(self, inp: ControlInput) -> tuple[float, str, dict[str, float]]:
@@ -138,7 +138,9 @@ class LinearAdrc(Controller):
         if self.z is None:
             self.z = np.array([y, 0.0, 0.0, 0.0])
         out = super().update(inp)
-        self.z = self._ad @ self.z + self._bd @ np.array([out.u, y])
+        drive = np.array([out.u, y])
+        for _ in range(inp.steps):  # ZOH over the samples since the last update
+            self.z = self._ad @ self.z + self._bd @ drive
         return out
 
     def _law(self, inp: ControlInput) -> tuple[float, str, dict[str, float]]:

@@ -42,6 +42,7 @@ from gluepump_plant.messages import (
     command_to_msg,
     eso1_from_msg,
     eso2_from_msg,
+    missed_samples,
     sample_index,
     setpoint_from_msg,
     state_from_msg,
@@ -110,10 +111,10 @@ class ControllerNode(GluepumpNode):
             self.control(stamp, slot)
 
     # ---- the law ----------------------------------------------------------------------
-    def control(self, stamp: int, inputs: dict[str, np.ndarray]) -> None:
+    def control(self, stamp: int, inputs: dict[str, np.ndarray], steps: int = 1) -> None:
         t = sample_index(stamp - (self.t0_ns or 0), self.dt) * self.dt
         ref = Reference(*(float(v) for v in inputs["setpoint"]))
-        out = self.law.update(ControlInput(t, inputs["state"], ref, inputs["eso1"], inputs["eso2"]))
+        out = self.law.update(ControlInput(t, inputs["state"], ref, inputs["eso1"], inputs["eso2"], steps=steps))
         self.send(stamp, out)
 
     def send(self, stamp: int, out: ControlOutput) -> None:
@@ -142,11 +143,14 @@ class ControllerNode(GluepumpNode):
         if self.stale:  # fresh data again: restart the law so nothing jumps
             self.law.reset()
             self.stale = False
+            self.last_used = None  # a restarted law does not step through the stale gap
             self.get_logger().info("inputs fresh again: law restarted")
         if stamp == self.last_used:
             return  # no new state sample since the last command
+        # samples that never reached the controller: its filters advance through them
+        steps = 1 if self.last_used is None else 1 + missed_samples(stamp - self.last_used, self.dt)
         self.last_used = stamp
-        self.control(stamp, {k: v for k, (_, v, _) in self.latest.items()})
+        self.control(stamp, {k: v for k, (_, v, _) in self.latest.items()}, steps)
 
     # ---- run-time changes -------------------------------------------------------------
     def validate_parameters(self, params: list[Parameter]) -> str | None:

@@ -40,6 +40,9 @@ class ControlInput:
     ref: Reference
     eso1: np.ndarray  # [x1h, x2h, xe1h]
     eso2: np.ndarray  # [x3h, xe2h]
+    #: samples since the law's last update (realtime: > 1 when samples never reached the
+    #: controller); filters and integrators advance that many samples on these held inputs
+    steps: int = 1
 
 
 @dataclass

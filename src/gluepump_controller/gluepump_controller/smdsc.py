@@ -21,7 +21,8 @@ and the cross term is -z1 (from V1 = z1^2/2). That is the rival "SMDSC with high
 observers, no PPC" and, with gamma = 0 and no observer terms, the rival "DSC".
 
 The filter is stepped exactly: alpha2d[k+1] = alpha2d[k] + (1 - exp(-dt/tau)) (alpha2[k] - alpha2d[k]),
-and u uses alpha2d'[k] = (alpha2[k] - alpha2d[k]) / tau.
+and u uses alpha2d'[k] = (alpha2[k] - alpha2d[k]) / tau. After n samples on a held alpha2
+(``ControlInput.steps``, realtime) the gain is 1 - exp(-n dt/tau).
 
 Singularity of the transform: when |eps| reaches ``eps_guard`` (the error is at, or outside,
 the band) the barrier term would be unbounded. The controller then reports
@@ -183,7 +184,9 @@ class SmdscController(Controller):
             + alpha2d_dot
             - self.gamma * tanh(z3 / self.mu)
         ) / self.params.k
-        filtered = alpha2d + self._filter_gain * (alpha2 - alpha2d)
+        # n samples on a held alpha2: the exact filter gain is 1 - (1 - g)^n = 1 - exp(-n dt/tau)
+        gain = self._filter_gain if inp.steps == 1 else 1.0 - (1.0 - self._filter_gain) ** inp.steps
+        filtered = alpha2d + gain * (alpha2 - alpha2d)
         if batch:  # a non-finite term must not latch the filter (per run)
             self._alpha2d = np.where(np.isfinite(alpha2), filtered, alpha2d)
         elif math.isfinite(alpha2):
