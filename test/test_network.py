@@ -209,6 +209,10 @@ def test_cutting_the_link_trips_the_watchdog_and_stops_the_pump(netns_pair, tmp_
               f"after the cut (actuator.watchdog_timeout 0.5 s); plant {report['samples']} samples, "
               f"period max {report['timing']['period_ms']['max']:.0f} ms")
     assert "driving the inverter to 0" in plant_log
+    # the nodes' UDP sends never block (config/fastdds-subnet.xml), so the plant's loop goes on
+    # and the watchdog trips at its timeout (0.5 s), not seconds later; 1.5 s leaves room for a
+    # loaded machine
+    assert first - cut_wall < 1.5, f"first watchdog trip {first - cut_wall:.2f} s after the cut"
 
     bag = read_bag(out / "bag")
     cut_ns = int(cut_wall * 1e9)

@@ -157,6 +157,7 @@ def _die_with_parent() -> None:
 
 
 FASTDDS_PROFILE = Path(__file__).resolve().parent / "config" / "fastdds.xml"
+FASTDDS_SUBNET_PROFILE = FASTDDS_PROFILE.with_name("fastdds-subnet.xml")
 
 
 def node_env() -> dict[str, str]:
@@ -164,9 +165,11 @@ def node_env() -> dict[str, str]:
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)  # ament_index needs the venv as its prefix
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     # writers' heartbeat 50 ms instead of 3 s, so a sample dropped in transport is repaired
-    # before keep-last 1000 overwrites it (config/fastdds.xml); a profile of the user's wins
+    # before keep-last 1000 overwrites it (config/fastdds.xml); over a network also UDP sends
+    # that never block (config/fastdds-subnet.xml); a profile of the user's wins
     if not (env.get("FASTRTPS_DEFAULT_PROFILES_FILE") or env.get("FASTDDS_DEFAULT_PROFILES_FILE")):
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
+        local = env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE if local else FASTDDS_SUBNET_PROFILE)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
