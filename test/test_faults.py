@@ -296,19 +296,22 @@ def test_at_1khz_for_60_s_every_published_message_is_in_the_bag(tmp_path):
 
 
 def test_the_fastdds_profile_the_bringup_gives_the_nodes_parses(tmp_path, monkeypatch):
-    """config/fastdds.xml (writers' heartbeat 50 ms) is loaded by Fast DDS without a parser
-    error, and the bringup hands it to every node unless the user named a profile."""
-    from gluepump_bringup.run import FASTDDS_PROFILE, node_env
+    """config/fastdds.xml (writers' heartbeat 50 ms) and, when discovery reaches beyond this
+    host, config/fastdds-subnet.xml (also non-blocking UDP sends) are loaded by Fast DDS without
+    a parser error; the bringup hands them to every node unless the user named a profile."""
+    from gluepump_bringup.run import FASTDDS_PROFILE, FASTDDS_SUBNET_PROFILE, node_env
 
     monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE", raising=False)
     monkeypatch.delenv("FASTDDS_DEFAULT_PROFILES_FILE", raising=False)
-    env = node_env()
-    assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(FASTDDS_PROFILE)
     script = ("import rclpy; from rclpy.node import Node; from std_msgs.msg import String; rclpy.init(); "
               "Node('profile_check').create_publisher(String, 'x', 10); print('ok')")
-    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
-    # Fast DDS logs its parser errors to stdout
-    assert done.stdout.strip() == "ok" and "XMLPARSER" not in done.stderr, done.stdout + done.stderr
+    for discovery, profile in (("SUBNET", FASTDDS_SUBNET_PROFILE), ("LOCALHOST", FASTDDS_PROFILE)):
+        monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", discovery)
+        env = node_env()
+        assert env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(profile)
+        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+        # Fast DDS logs its parser errors to stdout
+        assert done.stdout.strip() == "ok" and "XMLPARSER" not in done.stderr, done.stdout + done.stderr
     broken = tmp_path / "broken.xml"  # the check above can fail: a bad profile is reported
     broken.write_text(FASTDDS_PROFILE.read_text().replace("<times>", "<times><noSuchTag>1</noSuchTag>"))
     done = subprocess.run([sys.executable, "-c", script], env={**env, "FASTRTPS_DEFAULT_PROFILES_FILE": str(broken)},
