@@ -514,22 +514,18 @@ def test_sim_refuses_a_bad_map_naming_the_field(tmp_path):
 
 # ---- the driver node against the simulator ----------------------------------------------------
 def test_driver_refuses_lockstep_and_bad_map(tmp_path):
-    params = write_params(tmp_path, free_port(), mode="lockstep")
-    proc = start_driver(tmp_path, params)
-    try:
-        assert proc.wait(timeout=60) == 2
-    finally:
-        stop_process(proc, signal.SIGKILL)
-    log = (tmp_path / f"{params.stem}.log").read_text()
-    assert "realtime mode only" in log
+    def refused_log(params) -> str:
+        """The driver exits 2 (refused at start); its log."""
+        proc = start_driver(tmp_path, params)
+        try:
+            assert proc.wait(timeout=60) == 2
+        finally:
+            stop_process(proc, signal.SIGKILL)
+        return (tmp_path / f"{params.stem}.log").read_text()
+
+    assert "realtime mode only" in refused_log(write_params(tmp_path, free_port(), mode="lockstep"))
     bad = _mutated(tmp_path, lambda d: d["inverter"].update(ramp_hz_per_s=0))
-    params = write_params(tmp_path, free_port() + 1, **{"modbus.map_file": str(bad)})
-    proc = start_driver(tmp_path, params)
-    try:
-        assert proc.wait(timeout=60) == 2
-    finally:
-        stop_process(proc, signal.SIGKILL)
-    log = (tmp_path / f"{params.stem}.log").read_text()
+    log = refused_log(write_params(tmp_path, free_port() + 1, **{"modbus.map_file": str(bad)}))
     assert str(bad) in log and "inverter.ramp_hz_per_s" in log
 
 

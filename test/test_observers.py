@@ -252,3 +252,22 @@ def test_missed_samples_counts_the_samples_between_two_stamps():
     assert missed_samples(sample_stamp_ns(1, dt) + 400_000, dt) == 0  # jitter below half a sample
     assert missed_samples(-sample_stamp_ns(3, dt), dt) == 0  # an older sample: never backwards
     assert missed_samples(sample_stamp_ns(10_000, dt), dt) == 100  # a long stall is not replayed
+
+
+def test_an_update_over_n_held_samples_equals_n_updates():
+    """Realtime catch-up (ESO nodes): update(..., steps=n) is n updates on the same inputs."""
+    m0, m1 = np.array([9.0, 2.0, -1.0]), np.array([9.5, 1.0, 0.5])
+    for make, extra in ((lambda: Eso1(ETA, 0.01, DT), ()), (lambda: Eso2(ZETA, 0.01, NOMINAL, DT), (3.0,))):
+        once, many = make(), make()
+        for eso in (once, many):
+            eso.observe(m0)
+            eso.update(m0, *extra)
+        once.update(m1, *extra, steps=4)
+        for _ in range(4):
+            many.update(m1, *extra)
+        assert np.array_equal(once.state, many.state)
+        one_step = make()
+        one_step.observe(m0)
+        one_step.update(m0, *extra)
+        one_step.update(m1, *extra)
+        assert not np.allclose(one_step.state, once.state)

@@ -43,7 +43,8 @@ import numpy as np
 
 from gluepump_bringup.metrics import DIVERGED_FLOW
 from gluepump_bringup.scenario import Scenario, ScenarioError
-from gluepump_controller.interface import CommandLimits, ControlInput
+from gluepump_bringup.simulate import closed_loop, run_headless
+from gluepump_controller.interface import CommandLimits, ControlInput, ControlOutput
 from gluepump_controller.smdsc import SmdscController
 from gluepump_plant.line import SimulatedLine
 from gluepump_plant.model import Plant
@@ -151,12 +152,9 @@ def band_counts(band, t: np.ndarray, y: np.ndarray, yd: np.ndarray, dt: float) -
 def simulate_batch(scenario: Scenario, draws: dict[str, np.ndarray], sl: slice, controller: str | None = None,
                    duration: float | None = None, progress=None) -> dict[str, np.ndarray]:
     """Runs ``sl`` at once; per-run iae, envelope_violations, eps_max_abs, u_max_abs, status."""
-    name = controller or scenario.controller
     line = batch_line(scenario, draws, sl)
     runs = line.plant.x.shape[1]
-    eso1, eso2 = scenario.build_observers()
-    ctrl = scenario.build_controller(name)
-    setpoint = scenario.build_setpoint()
+    ctrl = scenario.build_controller(controller or scenario.controller)
     band = scenario.build_envelope()
     n = scenario.samples(duration)
     dt = scenario.dt
@@ -165,24 +163,22 @@ def simulate_batch(scenario: Scenario, draws: dict[str, np.ndarray], sl: slice, 
     flow = np.empty((n, runs))  # the true flow of every run (the metrics use the truth)
     u_max = np.zeros(runs)
     commanded_nonfinite = np.zeros(runs, dtype=bool)
-    step = max(1, n // 10)
+    every = max(1, n // 10)
+
+    def per_run_command(inp: ControlInput) -> ControlOutput:
+        """Controller.update per run: the law on the batch, then the limits run by run."""
+        u_raw, _status, _terms = ctrl._law(inp)
+        u, bad = apply_limits(ctrl.limits, np.broadcast_to(u_raw, (runs,)))
+        np.logical_or(commanded_nonfinite, bad, out=commanded_nonfinite)
+        return ControlOutput(u=u)
+
     with np.errstate(over="ignore", invalid="ignore"):
-        for k in range(n):
-            sample = line.sample()
-            t = k * dt
-            ref = setpoint.at(t)
-            est1 = eso1.observe(sample.measured).copy()
-            est2 = eso2.observe(sample.measured).copy()
-            u_raw, _status, _terms = ctrl._law(ControlInput(t, sample.measured, ref, est1, est2))
-            u, bad = apply_limits(ctrl.limits, np.broadcast_to(u_raw, (runs,)))
-            commanded_nonfinite |= bad
-            applied = line.advance(u)  # as the simulator: ESO2 takes what the inverter applied
-            eso1.update(sample.measured)
-            eso2.update(sample.measured, applied)
-            flow[k] = sample.true_state[0]
-            yd_all[k] = ref.yd
-            u_max = np.fmax(u_max, np.abs(u))
-            if progress is not None and (k + 1) % step == 0:
+        for step in closed_loop(scenario, line, ctrl, n, command=per_run_command):
+            k = step.k
+            flow[k] = step.sample.true_state[0]
+            yd_all[k] = step.ref.yd
+            u_max = np.fmax(u_max, np.abs(step.out.u))
+            if progress is not None and (k + 1) % every == 0:
                 progress(k + 1, n)
         out = band_counts(band, t_all, flow, yd_all, dt)
         nonfinite = ~np.all(np.isfinite(flow), axis=0)
@@ -218,8 +214,6 @@ def run_montecarlo(scenario: Scenario, runs: int, seed: int, controller: str | N
 def check_against_scalar(scenario: Scenario, draws: dict[str, np.ndarray], result: dict[str, np.ndarray],
                          count: int, controller: str | None = None, duration: float | None = None) -> dict[str, Any]:
     """Rerun the first ``count`` draws one at a time (simulate + compute_metrics); differences."""
-    from gluepump_bringup.simulate import run_headless
-
     worst = {"iae_rel": 0.0, "eps_max_abs_rel": 0.0, "violations_mismatch": 0, "status_mismatch": 0}
     for r in range(min(count, len(draws["dg"]))):
         single = Scenario.load(scenario.path, overrides=run_overrides(draws, r))

@@ -14,15 +14,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from gluepump_bringup.metrics import compute_metrics
 from gluepump_bringup.scenario import Scenario, ScenarioError
 from gluepump_bringup.trace import COLUMNS, STATUS_CODES, Trace
-from gluepump_controller.interface import ControlInput
+from gluepump_controller.interface import ControlInput, ControlOutput
 
 
 class FullState:
@@ -35,6 +38,47 @@ class FullState:
         """Nothing to track."""
 
 
+@dataclass(frozen=True)
+class LoopStep:
+    """What one sample of the closed loop saw and did."""
+
+    k: int
+    t: float
+    sample: Any  # gluepump_plant.line.LineSample (before the step)
+    measured: np.ndarray
+    ref: Any  # gluepump_controller.interface.Reference
+    est1: np.ndarray
+    est2: np.ndarray
+    out: ControlOutput
+    applied: Any  # the command as the inverter applied it (an array for a batch)
+
+
+def closed_loop(scenario: Scenario, line, ctrl, n: int, measurement=None, command=None) -> Iterator[LoopStep]:
+    """The per-sample order of the module docstring, shared by ``simulate`` and the Monte Carlo.
+
+    ``command(ControlInput) -> ControlOutput`` defaults to ``ctrl.update``; a batch run passes
+    one that works per run. ``measurement``: see ``simulate``.
+    """
+    measurement = measurement or FullState()
+    command = command or ctrl.update
+    eso1, eso2 = scenario.build_observers()
+    setpoint = scenario.build_setpoint()
+    dt = scenario.dt
+    for k in range(n):
+        sample = line.sample()
+        measured = measurement.measure(sample)
+        t = k * dt
+        ref = setpoint.at(t)
+        est1 = eso1.observe(measured).copy()
+        est2 = eso2.observe(measured).copy()
+        out = command(ControlInput(t, measured, ref, est1, est2))
+        applied = line.advance(out.u)
+        eso1.update(measured)
+        eso2.update(measured, applied)
+        measurement.update(sample, applied)
+        yield LoopStep(k, t, sample, measured, ref, est1, est2, out, applied)
+
+
 def simulate(scenario: Scenario, controller: str | None = None, duration: float | None = None,
              measurement=None) -> Trace:
     """Run the scenario headless; returns the full trace.
@@ -43,32 +87,16 @@ def simulate(scenario: Scenario, controller: str | None = None, duration: float 
     told the applied command after each step (``update(sample, applied)``); default
     ``FullState()``. gluepump_plant.flow_observer supplies the flow-only one.
     """
-    measurement = measurement or FullState()
-    name = controller or scenario.controller
-    line = scenario.build_line()
-    eso1, eso2 = scenario.build_observers()
-    ctrl = scenario.build_controller(name)
-    setpoint = scenario.build_setpoint()
+    ctrl = scenario.build_controller(controller or scenario.controller)
     n = scenario.samples(duration)
-    dt = scenario.dt
     codes = {word: i for i, word in enumerate(STATUS_CODES)}
     rows = []
-    for k in range(n):
-        sample = line.sample()
-        measured = measurement.measure(sample)
-        t = k * dt
-        ref = setpoint.at(t)
-        est1 = eso1.observe(measured).copy()
-        est2 = eso2.observe(measured).copy()
-        out = ctrl.update(ControlInput(t, measured, ref, est1, est2))
-        applied = line.advance(out.u)
-        eso1.update(measured)
-        eso2.update(measured, applied)
-        measurement.update(sample, applied)
+    for step in closed_loop(scenario, scenario.build_line(), ctrl, n, measurement):
+        sample, ref, out = step.sample, step.ref, step.out
         rows.append((
-            t, ref.yd, ref.yd_dot, ref.yd_ddot, ref.yd_dddot,
-            *measured.tolist(), *sample.true_state.tolist(), sample.xe1, sample.xe2, sample.d1, sample.d2,
-            out.u, applied, *est1.tolist(), *est2.tolist(), *out.term_values(), codes[out.status],
+            step.t, ref.yd, ref.yd_dot, ref.yd_ddot, ref.yd_dddot,
+            *step.measured.tolist(), *sample.true_state.tolist(), sample.xe1, sample.xe2, sample.d1, sample.d2,
+            out.u, step.applied, *step.est1.tolist(), *step.est2.tolist(), *out.term_values(), codes[out.status],
         ))
     table = np.array(rows, dtype=float).reshape(n, len(COLUMNS))
     trace = Trace({name: table[:, i].copy() for i, name in enumerate(COLUMNS)})

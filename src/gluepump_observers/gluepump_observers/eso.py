@@ -71,9 +71,12 @@ class _ZohObserver:
         """Forget everything; the next ``observe`` re-initializes from the measurement."""
         self.state = None
 
-    def _advance(self, inputs: np.ndarray) -> None:
+    def _advance(self, inputs: np.ndarray, steps: int = 1) -> None:
+        """``steps`` samples on the same (held) inputs."""
         assert self.state is not None, "observe() must be called before update()"
-        self.state = self._ad.dot(self.state) + self._bd.dot(inputs)  # = Ad @ x + Bd @ v, bit for bit
+        drive = self._bd.dot(inputs)
+        for _ in range(steps):
+            self.state = self._ad.dot(self.state) + drive  # = Ad @ x + Bd @ v, bit for bit
 
 
 class Eso1(_ZohObserver):
@@ -94,9 +97,10 @@ class Eso1(_ZohObserver):
             self.state = np.array([measured[0], measured[1], _zero_like(measured[0])])
         return self.state
 
-    def update(self, measured: np.ndarray) -> None:
-        """Take this sample's measurement; the state becomes the estimate for the next one."""
-        self._advance(measured[::2])  # [x1, x3] (a view; rows 0 and 2 of a batch)
+    def update(self, measured: np.ndarray, steps: int = 1) -> None:
+        """Take this sample's measurement; the state becomes the estimate for the next one.
+        ``steps`` > 1: that many samples on this measurement, held (realtime, samples missed)."""
+        self._advance(measured[::2], steps)  # [x1, x3] (a view; rows 0 and 2 of a batch)
 
     def error_matrix(self) -> np.ndarray:
         """A_bar of eq. A3."""
@@ -123,10 +127,11 @@ class Eso2(_ZohObserver):
             self.state = np.array([measured[2], _zero_like(measured[2])])
         return self.state
 
-    def update(self, measured: np.ndarray, u: float) -> None:
-        """Take this sample's measurement and command (the command the plant is given)."""
+    def update(self, measured: np.ndarray, u: float, steps: int = 1) -> None:
+        """Take this sample's measurement and command (the command the plant is given).
+        ``steps`` > 1: that many samples on these, held (realtime, samples missed)."""
         drive = self.params.nominal_f(measured) + self.params.k * u
-        self._advance(np.array([measured[2], drive]))
+        self._advance(np.array([measured[2], drive]), steps)
 
     def error_matrix(self) -> np.ndarray:
         """C_bar of eq. A12 (the paper's zeta_3 there is a misprint of zeta_2)."""

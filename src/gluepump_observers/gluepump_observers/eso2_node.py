@@ -76,9 +76,10 @@ class Eso2Node(GluepumpNode):
             return
         stamp, measured = self.latest
         if self.last_used is not None:  # samples that never reached us: held measurement and u
-            for _ in range(missed_samples(stamp - self.last_used, self.eso.dt)):
-                self.eso.update(self.last_measured, self.latest_u)
-                self.held_steps += 1
+            missed = missed_samples(stamp - self.last_used, self.eso.dt)
+            if missed:
+                self.eso.update(self.last_measured, self.latest_u, steps=missed)
+                self.held_steps += missed
         self.last_used = stamp
         self.publish(ESO2, eso2_to_msg(self.eso.observe(measured), stamp))
         self.eso.update(measured, self.latest_u)

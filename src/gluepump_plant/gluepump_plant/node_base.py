@@ -200,7 +200,6 @@ class GluepumpNode(Node):
         self._loop_group = ServedByNodeLoop()
         self._wait_set: Any = None
         self._dropped: list[Any] = []
-        self._wait_set_size = 0
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         diag_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diag_qos)
@@ -270,6 +269,7 @@ class GluepumpNode(Node):
         group = self._loop_group if self._own_loop else None
         sub = self.create_subscription(msg_type, topic, callback, qos, callback_group=group, raw=raw)
         self._taken.append(sub)
+        self._wait_set = None  # made anew for the new set of subscriptions
         if needs_publisher:
             self._subs.append((topic, sub))
         return sub
@@ -277,6 +277,7 @@ class GluepumpNode(Node):
     def stop_taking(self, sub: Any) -> None:
         """Drop a sample subscription for good (its publisher then has one reader fewer)."""
         self._taken = [s for s in self._taken if s is not sub]
+        self._wait_set = None
         self._subs = [(t, s) for t, s in self._subs if s is not sub]
         self._dropped.append(sub)  # destroyed after the take that may be using it
 
@@ -319,10 +320,9 @@ class GluepumpNode(Node):
         return taken
 
     def _wait_for_samples(self, timeout: float) -> None:
-        # one wait set for the node's life (a new one per wait costs twice as much)
-        if self._wait_set is None or self._wait_set_size != len(self._taken):
+        # one wait set while the subscriptions stay the same (a new one per wait costs twice as much)
+        if self._wait_set is None:
             self._wait_set = _rclpy.WaitSet(len(self._taken), 0, 0, 0, 0, 0, self.context.handle)
-            self._wait_set_size = len(self._taken)
         with contextlib.ExitStack() as stack:
             stack.enter_context(self.context.handle)
             self._wait_set.clear_entities()
