@@ -37,9 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from gluepump_bringup.scenario import Scenario, list_scenarios
-from gluepump_bringup.simulate import simulate
+from gluepump_bringup.simulate import closed_loop, simulate
 from gluepump_bringup.trace import COLUMNS
-from gluepump_controller.interface import ControlInput
 
 SCENARIO = "case2-sine"
 CONTROLLER = "ppc_smdsc"
@@ -47,28 +46,15 @@ CONTROLLER = "ppc_smdsc"
 
 # ---- the sampled-data loop with a pluggable plant step -------------------------------------------
 def sampled_loop(scenario: Scenario, controller: str, duration: float | None, make_step) -> np.ndarray:
-    """The simulator's loop (gluepump_bringup.simulate, same order) with ``line.plant.step``
+    """The simulator's loop (gluepump_bringup.simulate.closed_loop) with ``line.plant.step``
     replaced by ``make_step(plant)``; returns the true state x[k] (n, 3)."""
     line = scenario.build_line()
     if make_step is not None:
         line.plant.step = make_step(line.plant)
-    eso1, eso2 = scenario.build_observers()
-    ctrl = scenario.build_controller(controller)
-    setpoint = scenario.build_setpoint()
     n = scenario.samples(duration)
-    dt = scenario.dt
     xs = np.empty((n, 3))
-    for k in range(n):
-        sample = line.sample()
-        t = k * dt
-        ref = setpoint.at(t)
-        est1 = eso1.observe(sample.measured).copy()
-        est2 = eso2.observe(sample.measured).copy()
-        out = ctrl.update(ControlInput(t, sample.measured, ref, est1, est2))
-        eso1.update(sample.measured)
-        eso2.update(sample.measured, out.u)
-        line.advance(out.u)
-        xs[k] = sample.true_state
+    for step in closed_loop(scenario, line, scenario.build_controller(controller), n):
+        xs[step.k] = step.sample.true_state
     return xs
 
 
