@@ -52,7 +52,8 @@ def test_two_layers_in_the_lockstep_graph_equal_headless_without_cross_talk(tmp_
 
     path = write(tmp_path, "cut", {
         "extends": "line-shift-2layer", "name": "line-shift-2layer-cut", "duration": 90.0,
-        "belt_scale": {"transport_delay": 30.0, "chips": {"start": 2.0, "steps": {"times": [40.0], "factors": [1.2]}}},
+        "belt_scale": {"transport_delay": 30.0, "chips": {"start": 2.0, "steps": {"times": [40.0], "factors": [1.2]},
+                                                   "dropouts": {"rise": 30.0}}},
         "setpoint": {"recipe": {"smoothing": 30.0}},
     })
     out = tmp_path / "run"

@@ -27,7 +27,7 @@ def test_a_line_shift_cut_in_the_lockstep_graph_equals_headless_and_refuses_bad_
     # max_flow 12.5: the +20 % step (12 L/min) fits, at 11 % (13.2 L/min) the reference is clipped
     cut = {"extends": "line-shift", "name": "line-shift-cut", "duration": 400.0,
            "belt_scale": {"chips": {"start": 10.0, "steps": {"times": [150.0], "factors": [1.2]},
-                                    "dropouts": {"starts": [260.0], "durations": [60.0]}}},
+                                    "dropouts": {"starts": [260.0], "durations": [60.0], "rise": 30.0}}},
            "setpoint": {"max_flow": 12.5, "recipe": {"schedule": {"times": [200.0], "ratios": [0.11]}}}}
     path = tmp_path / "line-shift-cut.yaml"
     path.write_text(yaml.safe_dump(cut))
@@ -113,7 +113,7 @@ def test_ratio_control_in_realtime_follows_the_chips_as_headless(tmp_path):
     from gluepump_bringup.bagtrace import trace_from_bag
 
     cut = {"extends": "line-shift", "name": "line-shift-realtime", "duration": 60.0,
-           "belt_scale": {"chips": {"start": 1.0}, "transport_delay": 20.0},
+           "belt_scale": {"chips": {"start": 1.0, "dropouts": {"rise": 30.0}}, "transport_delay": 20.0},
            "setpoint": {"recipe": {"smoothing": 10.0}}}
     path = tmp_path / "line-shift-realtime.yaml"
     path.write_text(yaml.safe_dump(cut))

@@ -75,7 +75,8 @@ def test_each_layer_headless_doses_its_own_demand(tmp_path):
     300-600 s, surface +2.0 %; docs/production.md section 6.)"""
     path = write(tmp_path, "two", {"extends": "line-shift-2layer", "name": "two", "duration": 1200.0,
                                    "belt_scale": {"chips": {"start": 5.0, "steps": {"times": [200.0],
-                                                                                   "factors": [1.2]}}}})
+                                                                                   "factors": [1.2]},
+                                                                         "dropouts": {"rise": 30.0}}}})
     scenario = Scenario.load(path)
     traces = {name: simulate(scenario.line(name)) for name in scenario.lines}
     assert (traces["surface"]["chip_flow"] == traces["core"]["chip_flow"]).all()  # one scale, the same readings

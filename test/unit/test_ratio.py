@@ -357,6 +357,32 @@ def test_a_move_the_pump_cannot_follow_is_shaped_with_the_reason_and_followed(tm
     assert metrics["status"] == "ok", metrics
 
 
+def test_a_fill_slower_than_the_level_window_is_followed_not_waited_for(tmp_path):
+    """The chips fill the belt over 90 s, faster than the pump follows (its least rise from rest
+    to 10 L/min is ~140 s) but slower than the level's 5 s window: the shaped reference keeps
+    moving with the level seen (a retarget from where it is every MIDMOVE_RETARGET_S while the
+    level moves on past its target) and reaches the demand's level within one least rise from
+    rest of the first shaped move. Until 2026-12-23 it came to rest on the level first seen
+    (2.7 L/min) until the fill was over, and reached 10 L/min ~40 s later than that bound."""
+    from gluepump_bringup.ratio import MIDMOVE_RETARGET_S
+
+    scenario = quiet_line(tmp_path, start=60.0, dropouts={"starts": [], "durations": [], "rise": 90.0})
+    sp = scenario.build_setpoint()
+    scale = scenario.build_belt_scale()
+    yd = np.empty(scenario.samples(600.0))
+    for k in range(len(yd)):
+        sp.take(scale.sample()[0])
+        yd[k] = sp.at(k * DT).yd
+    level = sp.level()
+    shaped = [c for c in sp.changes if c.reason.startswith("shaped")]
+    assert len(shaped) >= 3 and "moved on" in shaped[1].reason
+    assert len(shaped) <= 2 + 90.0 / MIDMOVE_RETARGET_S  # one per 10 s of the fill, one at its end
+    bound = shaped[0].t + sp.pump.least_rise(0.0, 0.0, 0.0, level)
+    reached = np.argmax(yd >= 0.99 * level) * DT
+    assert yd.max() >= 0.99 * level and reached <= bound, (reached, bound)
+    assert np.all(np.diff(yd[: round(reached / DT)]) >= -1e-9)  # never back down on the way up
+
+
 def test_the_shift_parts_and_the_ratio_error_per_part_against_an_analytic_trace():
     """production.causes on a made-up 8 h trace of line-shift's events: the glue 4 % over the demand
     in the windows of the start, 2 % in the dropout's part, 1 % around each chip step and the
@@ -369,7 +395,8 @@ def test_the_shift_parts_and_the_ratio_error_per_part_against_an_analytic_trace(
     t = np.arange(scenario.samples()) * DT
     p = parts(scenario, t)
     assert p["start"].sum() * DT == pytest.approx(START_S)
-    assert p["dropout"].sum() * DT == pytest.approx(300.0 + 30.0 + DROPOUT_AFTER_S)  # from 21 660 s
+    rise = scenario.data["belt_scale"]["chips"]["dropouts"]["rise"]  # the refill (140 s)
+    assert p["dropout"].sum() * DT == pytest.approx(300.0 + rise + DROPOUT_AFTER_S)  # from 21 660 s
     assert p["dropout"][round(21660.0 / DT)] and not p["dropout"][round(21659.9 / DT)]
     # 9 chip steps and the recipe change, each EVENT_HALF_S either side (open): 2 x 900 - 1 samples
     assert p["changes"].sum() == 10 * (2 * round(EVENT_HALF_S / DT) - 1)
@@ -387,7 +414,7 @@ def test_the_shift_parts_and_the_ratio_error_per_part_against_an_analytic_trace(
     assert c["start"] == pytest.approx(4.0) and c["dropout + 30 min"] == pytest.approx(2.0)
     assert c["chip steps and recipe change"] == pytest.approx(1.0) and c["steady"] == pytest.approx(0.0, abs=1e-9)
     counts = {v: int(np.sum(pattern[::w] == v)) for v in (4.0, 2.0, 1.0)}
-    assert counts[4.0] == START_S / RATIO_WINDOW_S and counts[2.0] == (330 + DROPOUT_AFTER_S) / RATIO_WINDOW_S
+    assert counts[4.0] == START_S / RATIO_WINDOW_S and counts[2.0] == (300 + rise + DROPOUT_AFTER_S) / RATIO_WINDOW_S
     squares = {v: v * v * n for v, n in counts.items()}
     total = sum(squares.values())
     assert c["all"] == pytest.approx(math.sqrt(total / (len(t) // w)), rel=1e-6)

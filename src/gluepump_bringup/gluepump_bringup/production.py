@@ -15,6 +15,9 @@ format; ``--write`` rewrites them in place, ``--check`` exits 1 naming the stale
              PPC-SMDSC (``simulate --line NAME``: what that line in the graph equals)
     causes   where the ratio error comes from: the RMS of the blender's ratio error
              (metrics.ratio_windows, the metrics' own windows) over the parts of the shift
+    fill     PPC-SMDSC on the shift with the chips' fill (``dropouts.rise``: the start and the
+             restart after the dropout) at FILL_S s and at the scenario's own: what the
+             start-ramp decision costs, and what a faster fill would (one 8 h run each)
 
 The parts are the scenario's own events at the blender (a chip weighed at t reaches it
 ``belt_scale.transport_delay`` later): ``start`` the first START_S; ``dropout`` from each
@@ -45,7 +48,7 @@ from gluepump_bringup.trace import STATUS_CODES, Trace
 
 PAGE = Path(__file__).resolve().parents[3] / "docs" / "production.md"
 SCENARIO = "line-shift"
-BLOCKS = ("segments", "shift", "causes", "layers")
+BLOCKS = ("segments", "shift", "causes", "layers", "fill")
 LAYERS_SCENARIO = "line-shift-2layer"
 #: the parts of a shift (decisions, the ones the page's table always used): the start is the
 #: first 10 min; a dropout's part runs until 30 min after its chips are back; a chip step or a
@@ -56,6 +59,9 @@ EVENT_HALF_S = 90.0
 #: issue 14's targets for PPC-SMDSC
 GLUE_MASS_TARGET_PCT = 0.5
 RATIO_RMS_TARGET_PCT = 1.0
+#: the fills the fill block runs besides the scenario's own (s): the 30 s line-shift had until
+#: 2026-12-23, two between it and the pump's least rise from rest (139.7 s), and a slower one
+FILL_S = (30.0, 60.0, 90.0, 180.0)
 
 
 def parts(scenario: Scenario, t: np.ndarray) -> dict[str, np.ndarray]:
@@ -223,9 +229,37 @@ def block_layers(_scenario: Scenario, _results: Any = None, controller: str = "p
     return "\n".join(lines)
 
 
+def block_fill(scenario: Scenario, results: dict[str, tuple[Trace, dict]], controller: str = "ppc_smdsc") -> str:
+    """PPC-SMDSC over the shift with the chips' fill at each of FILL_S and at the scenario's own
+    (its run from ``results`` when there): the metrics, the start's and the dropout's shares."""
+    own = float(((scenario.data["belt_scale"].get("chips", {}) or {}).get("dropouts", {}) or {}).get("rise", 30.0))
+    lines = [f"`python -m gluepump_bringup.production --blocks fill` ({scenario.name}, {scenario.duration:g} s "
+             f"headless each, {controller}; `belt_scale.chips.dropouts.rise`, the start's and the restart's fill):", "",
+             "| fill (s) | glue mass error (%) | ratio error RMS (%) | ratio error max (%) | start's share of the "
+             "error^2 (%) | dropout's share (%) | shaped segments | envelope re-arms | violations after settling "
+             "| status |", "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for fill in sorted({*FILL_S, own}):
+        if fill == own and controller in results:
+            variant, (trace, m) = scenario, results[controller]
+        else:
+            variant = Scenario.load(scenario.path, overrides={"belt_scale": {"chips": {"dropouts": {"rise": fill}}}})
+            print(f"[production] {scenario.name} with a {fill:g} s fill: {scenario.duration:g} s headless",
+                  file=sys.stderr, flush=True)
+            trace, m = run_headless(variant, controller, None)
+        c = causes(trace, variant)
+        start_share, dropout_share = c["start's share of the error^2 (%)"], c["dropout's share (%)"]
+        shaped = sum(ch.reason.startswith("shaped") for ch in segment_changes(variant)[0])
+        lines.append(f"| {fill:g}{' (the scenario)' if fill == own else ''} | {_f(m['glue_mass_error_pct'], '+.3f')} "
+                     f"| {_f(m['ratio_error_rms_pct'], '.2f')} | {_f(m['ratio_error_max_pct'], '.1f')} "
+                     f"| {_f(start_share, '.0f')} | {_f(dropout_share, '.0f')} | {shaped} | {m['envelope_rearms']} "
+                     f"| {m['envelope_violations_after_settling']} | {m['status']} |")
+    return "\n".join(lines)
+
+
 def generate(scenario: Scenario, results: dict[str, tuple[Trace, dict]],
              names: tuple[str, ...] = BLOCKS) -> dict[str, str]:
-    gens = {"segments": block_segments, "shift": block_shift, "causes": block_causes, "layers": block_layers}
+    gens = {"segments": block_segments, "shift": block_shift, "causes": block_causes, "layers": block_layers,
+            "fill": block_fill}
     return {name: gens[name](scenario, results) for name in names}
 
 
@@ -255,6 +289,8 @@ def main(argv: list[str] | None = None) -> int:
         for c in controllers:
             scenario.build_controller(c)
         results = runs(scenario, controllers, args.runs) if set(names) & {"shift", "causes"} else {}
+        if "fill" in names and "ppc_smdsc" not in results:
+            results.update(runs(scenario, ["ppc_smdsc"], args.runs))
     except (ScenarioError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

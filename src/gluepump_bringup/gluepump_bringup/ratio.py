@@ -46,7 +46,8 @@ demand's level over the kernel's width: the rule of docs/rearm.md), before the e
 move of the level that the kernel would make steeper than ``pump_rate`` (the start, a
 dropout's fall and restart: 0 <-> 10 L/min) is replaced by retarget's quintic to the level over
 the least rise the pump follows (``PumpLimits.least_rise``), started as soon as it is seen,
-retargeted if the level comes to rest elsewhere, then blended back into the kernel over
+retargeted from where it is while the level moves on past its target (every
+MIDMOVE_RETARGET_S: a slow fill) and when it comes to rest elsewhere, then blended back into the kernel over
 BLEND_S: a segment each, its reason in ``changes`` (the setpoint node logs it and shows it on
 /diagnostics). A move that no rise makes followable keeps the kernel's reference, reported in
 ``changes_refused`` and as ``too_fast``, never silently.
@@ -82,6 +83,10 @@ ABSORB_SHARE = 0.5
 #: readings, the scale's 1 % class averaged to 0.14 %), steady when it moved by at most
 #: ABSORB_SHARE x rinf over the last LEVEL_S s
 LEVEL_S = 5.0
+#: a shaped move whose level is still moving on past its target (a fill slower than LEVEL_S) is
+#: retargeted from where it is once it has run this long (decision: 10 s, two level windows:
+#: the reference keeps moving with the chips instead of coming to rest on the level first seen)
+MIDMOVE_RETARGET_S = 10.0
 #: a shaped move hands back to the kernel's reference over this many seconds (decision: a
 #: quintic blend, as short as the pump's slow pole allows without a visible kink: 30 s)
 BLEND_S = 30.0
@@ -373,8 +378,8 @@ class RatioSetpoint:
           the start, a bunker dropout's fall and restart), a shaped move (``_shape``) to the
           level replaces it, started as soon as it is seen, ``back`` s before the reference
           would move; a level that comes to rest ABSORB_SHARE x rinf away from the move's target
-          retargets it (a segment each); a move that ends away from the kernel's reference holds
-          its target until then;
+          retargets it, and so does, every MIDMOVE_RETARGET_S, one that still moves on past it (a
+          segment each); a move that ends away from the kernel's reference holds its target until then;
         - a move the envelope cannot absorb: the loop follows its reference one ``lead`` (the
           pump's dead time) late, so its error at j is about yd(j - lead) - yd(j); when that passes
           ABSORB_SHARE of the current envelope at t_j, a segment starts now for the move to the
@@ -389,8 +394,11 @@ class RatioSetpoint:
             move = self._move
             if move is not None:
                 ended = t >= move.t0 + move.rise
-                # a retarget mid-move that no rise makes followable waits for the move's end (at rest)
-                if steady and abs(level - move.p1) > tol and (ended or self._retry_t0 != move.t0):
+                # the level at rest elsewhere, or still moving on past the target (a slow fill): retarget
+                # from the reference as it is; one that no rise makes followable waits for the move's end
+                moving_on = (not steady and (level - move.p1) * (move.p1 - move.p0) > 0
+                             and t - move.t0 >= MIDMOVE_RETARGET_S)
+                if (steady or moving_on) and abs(level - move.p1) > tol and (ended or self._retry_t0 != move.t0):
                     if not self._shape(t, now, level, f"the demand's level moved on to {level:.3f} L/min"):
                         self._retry_t0 = move.t0
                 return

@@ -13,7 +13,7 @@ belt_scale:
     # 60 % solids at 1.25 kg/L) that needs 75 * 0.10 / (0.60 * 1.25) = 10.0 L/min, gmd-a's operating point (23.5 Hz);
     # a small line, or one layer of a lab line (the GMD-A rig), not a 30 t/h plant
     base: 75.0
-    start: 60.0              # decision: the shift starts with the line at rest; the bunker's discharge opens 60 s in
+    start: 60.0              # decision: the shift starts with the line at rest; the bunker's discharge opens 60 s in (ramp: rise)
     steps:                   # decision: the discharge's speed steps by +-20 % (the issue's figure), every 30-60 min
       times:   [1800.0, 3600.0, 6000.0, 8400.0, 11400.0, 16200.0, 18600.0, 24600.0, 26400.0]
       factors: [1.2,    1.0,    0.8,    1.0,    1.2,     1.0,     0.8,     1.0,     1.2]
@@ -23,7 +23,13 @@ belt_scale:
       starts: [21600.0]      # decision: at 6 h the bunker runs empty
       durations: [300.0]     # decision: 5 min until it is refilled
       fall: 60.0             # decision: the last chips of the pile leave over a minute
-      rise: 30.0             # decision: the refilled bunker's outlet fills over 30 s
+      # decision (2026-12-23): the discharge screw starts, at the shift's start and when the refilled bunker reports its
+      # level, on the line's start ramp, which a start sequence sets to what its slowest dosing follows: the GMD-A
+      # pump's least rise from rest to the line's 10 L/min is 139.7 s (PumpLimits.least_rise: the drive's 0.52 Hz/s at
+      # 0.8 of it, the 11.5 s dead time and 31.6 s lag), so 140 s. A faster fill cannot be dosed at its ratio: with 30 s
+      # (until 2026-12-23) the start and the restart held 88 % of the shift's squared ratio error (docs/production.md,
+      # the fill block)
+      rise: 140.0
   accuracy: 0.01             # decision: class 1 (the issue's 0.5-1 %, the worse end): std of one 0.1 s reading 1 % of the flow
   bias: 0.0                  # decision: a calibrated scale (a calibration error is the scale's, not the loop's)
   seed: 11                   # chosen: seeds the scale's noise
@@ -58,3 +64,9 @@ controllers:
   ppc_smdsc: {ki: 0.07, ki_band: 2.0, ki_delayed: true}
   hgo_smdsc: {ki: 0.07, ki_band: 2.0, ki_delayed: true}
   dsc: {ki: 0.07, ki_band: 2.0, ki_delayed: true}
+  # SMC and ADRC carry gmd-a's separated integral too: the same two rules (ki_band, ki_delayed), each keeping its own
+  # tuned ki. Measured (2026-12-23, with the 140 s start ramp): SMC with gmd-a's band 0.5 lost its envelope for
+  # 1083 s after the restart (the SMDSC laws' mechanism above); with the band 2.0 alone it held, ratio RMS 1.43 %,
+  # with ki_delayed as well 0.47 %
+  smc: {ki_band: 2.0, ki_delayed: true}
+  adrc: {ki_band: 2.0, ki_delayed: true}
