@@ -6,13 +6,16 @@ sample subscriptions and timer itself), =events (rclpy's EventsExecutor runs eve
 =single (the SingleThreadedExecutor runs everything).
 
     .venv/bin/python bench/bench_graph.py [--quick] [--out DIR]
-    .venv/bin/python bench/bench_graph.py --line-rate [--scenario S] [--duration 600] [--busy 1]
+    .venv/bin/python bench/bench_graph.py --line-rate [--scenario S] [--duration 600] [--busy 1] [--idle-spinners]
     .venv/bin/python bench/bench_graph.py --focus [--duration 10]
 
 ``--line-rate``: the calibrated line's rate (the scenario's sample time; gmd-a) in realtime
 with ``--busy`` competing processes, each keeping one core busy (a Python busy loop): samples
 without a fresh command, sensor-to-command latency, overruns, clock drift, period, CPU per
-node, and what the OS granted the nodes (SCHED_FIFO, affinity, mlockall). ``--focus``: the
+node, and what the OS granted the nodes (SCHED_FIFO, affinity, mlockall); ``--idle-spinners``
+adds a busy loop at SCHED_IDLE pinned to each CPU, which any other task preempts: the CPUs then
+never halt (a userspace stand-in for ``idle=poll``, to see whether waking idle virtual CPUs is
+what the latency is made of). ``--focus``: the
 nodes' own loop only: 1 kHz realtime on case2-sine and gmd-a(-fast), lockstep case2-sine.
 
 Every graph run is the CLI (``python -m gluepump_bringup.run --scenario S --mode M --duration D
@@ -281,11 +284,20 @@ def run(quick: bool = False, out: Path | None = None) -> dict:
 
 
 BUSY_LOOP = "import os, signal; signal.signal(signal.SIGTERM, lambda *a: os._exit(0))\nwhile True: pass"
+#: a busy loop on one CPU (argv[1]) at SCHED_IDLE: whatever else wants the CPU preempts it
+IDLE_SPINNER = ("import os, signal, sys; signal.signal(signal.SIGTERM, lambda *a: os._exit(0))\n"
+                "os.sched_setaffinity(0, {int(sys.argv[1])}); os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\n"
+                "while True: pass")
 
 
-def line_rate(scenario: str, duration: float, busy: int, out: Path, domain: int = 88) -> dict:
-    """The realtime graph at the scenario's rate while ``busy`` processes each keep a core busy."""
+def line_rate(scenario: str, duration: float, busy: int, out: Path, domain: int = 88,
+              idle_spinners: bool = False) -> dict:
+    """The realtime graph at the scenario's rate while ``busy`` processes each keep a core busy
+    (and, with ``idle_spinners``, a SCHED_IDLE busy loop on every CPU)."""
     hogs = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(busy)]
+    if idle_spinners:
+        hogs += [subprocess.Popen([sys.executable, "-c", IDLE_SPINNER, str(cpu)])
+                 for cpu in sorted(os.sched_getaffinity(0))]
     try:
         load0 = os.getloadavg()[0]
         res = run_graph_cli(scenario, "realtime", duration, "loop", out, domain)
@@ -295,6 +307,7 @@ def line_rate(scenario: str, duration: float, busy: int, out: Path, domain: int 
             hog.terminate()
             hog.wait()
     res["busy"] = busy
+    res["idle_spinners"] = idle_spinners
     return res
 
 
@@ -307,7 +320,8 @@ def realtime_rows(rows: list[dict]) -> list[str]:
         t = r["timing"] or {}
         lat, per = t.get("sensor_to_command_latency_ms") or {}, t.get("period_ms") or {}
         cpu = [((r["cpu"].get(n) or {}).get("run_pct")) for n in ("plant", "controller", "recorder")]
-        label = r.get("label") or f"{r['scenario']} {r['mode']}" + (f", {r['busy']} busy core" if r.get("busy") else "")
+        label = r.get("label") or (f"{r['scenario']} {r['mode']}" + (f", {r['busy']} busy core" if r.get("busy") else "")
+                                   + (", SCHED_IDLE spinners" if r.get("idle_spinners") else ""))
         samples = round(r["duration_s"] / r["sample_time_s"]) if r.get("sample_time_s") else None
         lines.append(f"| {label} | {r['duration_s']:g} | {_f(t.get('commands_missed'), 'd')} / {_f(samples, 'd')} | "
                      f"{_f(lat.get('p50'), '.3f')} / {_f(lat.get('p99'), '.3f')} / {_f(lat.get('max'), '.1f')} | "
@@ -399,6 +413,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="--focus: the 1 kHz realtime scenarios (default case2-sine,gmd-a-fast; gmd-a where no -fast)")
     p.add_argument("--duration", type=float, default=None, help="simulated s (--line-rate 600, --focus 10)")
     p.add_argument("--busy", type=int, default=1, help="--line-rate: competing processes, one core each (default 1)")
+    p.add_argument("--idle-spinners", action="store_true",
+                   help="--line-rate: a SCHED_IDLE busy loop pinned to each CPU, so that no CPU halts")
     p.add_argument("--domain", type=int, default=84,
                    help="--focus: ROS domain of the lockstep run, the realtime runs the next ones (default 84)")
     args = p.parse_args(argv)
@@ -414,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
     if args.line_rate:
         out = args.out or ROOT / "runs" / f"bench-line-rate-{stamp}"
-        r = line_rate(args.scenario, args.duration or 600.0, args.busy, out)
+        r = line_rate(args.scenario, args.duration or 600.0, args.busy, out, idle_spinners=args.idle_spinners)
         r["sample_time_s"] = dt_of(args.scenario)
         print(f"realtime OS requests granted to the plant: {r['realtime_os']}")
         print("\n".join(realtime_rows([r])))

@@ -107,11 +107,11 @@ def test_the_readme_quotes_the_gmd_a_comparison_as_committed():
 
 
 @pytest.mark.docs_expensive
-@pytest.mark.timeout(1800)  # 8 h of line-shift per controller, six of them: minutes on a loaded machine
+@pytest.mark.timeout(2700)  # 8 h of line-shift per controller and per fill, twelve runs: minutes on a loaded machine
 def test_the_production_blocks_match_what_the_code_gives():
-    """docs/production.md's generated blocks (the line-shift segments, the shift per controller
-    and where the ratio error comes from) against ``gluepump_bringup.production`` run again
-    (8 h headless per controller, seeded: the same numbers)."""
+    """docs/production.md's generated blocks (the line-shift segments, the shift per controller,
+    where the ratio error comes from, the two layers and the fill block) against
+    ``gluepump_bringup.production`` run again (8 h headless per run, seeded: the same numbers)."""
     from gluepump_bringup import production
 
     assert production.main(["--check", str(ROOT / "docs" / "production.md")]) == 0, (
