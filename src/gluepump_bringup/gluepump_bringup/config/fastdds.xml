@@ -26,6 +26,11 @@
      The default period is 3 s, but a sample topic's history (keep-last 1000) holds 1 s at
      1 kHz: a sample dropped in transport was already overwritten when the repair request came,
      and lost for good (the README fault table). At 50 ms it is repaired within about 60 ms.
+  3. The participants' initial announcements: 30 at 100 ms (3 s) instead of Fast DDS's 5 (0.5 s).
+     The bringup starts its six node processes together on two cores, and a node still importing
+     Python missed its peers' five announcements; as far as the timings show, the two then met at the next periodic one, 3 s
+     later. A 0.5 s lockstep run took 10.2-10.6 s from the command to its exit with 5, and
+     6.9-7.7 s with 30 (three runs each, 2026-12-23).
 
   ROS QoS (history, depth, reliability, durability) still comes from the code.
 -->
@@ -43,6 +48,12 @@
     <participant profile_name="gluepump_localhost_participant" is_default_profile="true">
       <rtps>
         <builtin>
+          <discovery_config>
+            <initialAnnouncements>
+              <count>30</count>
+              <period><nanosec>100000000</nanosec></period>
+            </initialAnnouncements>
+          </discovery_config>
           <metatrafficUnicastLocatorList>
             <locator><udpv4/></locator>
           </metatrafficUnicastLocatorList>
