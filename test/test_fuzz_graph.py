@@ -88,9 +88,9 @@ def fuzz_the_line(tmp_path, ns: str, args: list[str], mode: str, dt: float, dura
     intruder = Intruder(ns, name="hostile")
     try:
         proc = start_run(out, "--namespace", ns, "--duration", str(duration), *args)
+        intruder.wait_matched()  # before the run starts: a lockstep run is over in seconds (test_inputs)
         wait_running(out)
         _ns, run_id = line_params(out)
-        intruder.wait_matched()
         intruder.wait_running(t_from)
         end = time.monotonic() + send_s
         while time.monotonic() < end:

@@ -238,13 +238,16 @@ def test_a_stranger_on_every_input_of_a_lockstep_run_changes_nothing(tmp_path):
     """Malformed, foreign and mistimed messages on every input: every node keeps running,
     every message is refused by every reader and counted by reason, the stranger is named,
     and the metrics are the clean run's (the headless simulator's, bit for bit)."""
-    ns, duration = "/strangers", 1.0
+    ns, duration = "/strangers", 2.0
     out = tmp_path / "run"
     intruder = Intruder(ns)
     try:
         proc = start_run(out, "--namespace", ns, "--scenario", "case2-sine", "--duration", str(duration))
-        wait_running(out)
+        # matched before the run starts (the line's readers exist from their nodes' start): a lockstep
+        # run is over in seconds, and with the nodes' quick discovery (config/fastdds.xml) the run
+        # began 1-2 s after the start, and once ended before this stranger had all its readers
         intruder.wait_matched()
+        wait_running(out)
         intruder.wait_running(0.3)
         scripted_attack(intruder, *line_params(out), 1e-3, "lockstep")
         intruder.flush()
@@ -284,8 +287,8 @@ def test_a_second_setpoint_publisher_is_refused_and_named_in_realtime(tmp_path):
     intruder = Intruder(ns, name="recipe_tool")
     try:
         proc = start_run(out, "--namespace", ns, "--scenario", str(scenario_file), "--mode", "realtime")
-        wait_running(out)
         intruder.wait_matched()
+        wait_running(out)
         intruder.wait_running(0.5)
         end = time.monotonic() + 1.5
         while time.monotonic() < end:  # 15 L/min (under max_flow), well-formed, on the wall clock: only the source

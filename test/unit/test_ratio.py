@@ -383,6 +383,38 @@ def test_a_fill_slower_than_the_level_window_is_followed_not_waited_for(tmp_path
     assert np.all(np.diff(yd[: round(reached / DT)]) >= -1e-9)  # never back down on the way up
 
 
+def test_a_rise_too_fast_at_its_first_sample_is_shaped_not_taken_for_a_fall(tmp_path):
+    """A step of chips under a narrow kernel (10 s): the pump cannot follow the kernel's reference
+    from the sample where the first reading enters its window, where its first and second
+    derivatives are still 0 (to rounding: the first was -1.4e-18) and only the third is not.
+    That is a rise, shaped like any other. (Until 2026-12-23 the sign of the first derivative
+    alone decided, so it was taken for a fall, the kernel's reference was kept for the whole
+    rise, and the controller was asked for 10 L/min within seconds: a realtime CI run whose
+    setpoint node held a reading one sample late hit it.)"""
+    import yaml
+
+    scenario = quiet_line(tmp_path, start=10.0, dropouts={"starts": [], "durations": [], "rise": 0.1})
+    data = dict(scenario.data, name="narrow")
+    data["belt_scale"] = dict(data["belt_scale"], transport_delay=20.0)
+    data["setpoint"] = dict(data["setpoint"], recipe=dict(data["setpoint"]["recipe"], smoothing=10.0))
+    path = tmp_path / "narrow.yaml"
+    path.write_text(yaml.safe_dump(data))
+    scenario = Scenario.load(path)
+    sp = scenario.build_setpoint()
+    scale = scenario.build_belt_scale()
+    first_too_fast = None
+    for k in range(scenario.samples(120.0)):
+        sp.take(scale.sample()[0])
+        sp.at(k * DT)
+        if first_too_fast is None and sp.kernel_too_fast(k + sp.back) is not None:
+            first_too_fast = sp.kernel_at(k + sp.back)
+    # the case: the first derivative 0 to rounding (here -1.4e-18), the third what the pump cannot follow
+    assert first_too_fast is not None and abs(first_too_fast[1]) < 1e-15 and first_too_fast[3] > 0
+    assert not any("a fall" in why for _t, why in sp.changes_refused), sp.changes_refused
+    shaped = [c for c in sp.changes if c.reason.startswith("shaped")]
+    assert shaped and shaped[0].t < 12.0, sp.changes
+
+
 def test_the_shift_parts_and_the_ratio_error_per_part_against_an_analytic_trace():
     """production.causes on a made-up 8 h trace of line-shift's events: the glue 4 % over the demand
     in the windows of the start, 2 % in the dropout's part, 1 % around each chip step and the

@@ -87,6 +87,9 @@ LEVEL_S = 5.0
 #: retargeted from where it is once it has run this long (decision: 10 s, two level windows:
 #: the reference keeps moving with the chips instead of coming to rest on the level first seen)
 MIDMOVE_RETARGET_S = 10.0
+#: a derivative of the kernel's reference below this (L/min per s^n) is 0 to rounding: where a
+#: reading enters the window its weight's derivatives vanish and the sums leave ~1e-18
+DERIVATIVE_ZERO = 1e-12
 #: a shaped move hands back to the kernel's reference over this many seconds (decision: a
 #: quintic blend, as short as the pump's slow pole allows without a visible kink: 30 s)
 BLEND_S = 30.0
@@ -406,13 +409,19 @@ class RatioSetpoint:
             if why is not None:
                 if self._pending is None:  # once per move
                     why = f"the pump cannot follow the chips' demand at t = {j * self.dt:.1f} s: {why}"
-                    if ahead[1] > 0 and self._shape(t, now, level, why):
+                    # the move's way: the demand's level to come against the reference now; for a move
+                    # smaller than tol, the first of yd', yd'', yd''' that is not 0 to rounding (where the
+                    # newest reading enters the kernel's window, yd' and yd'' are still 0: yd' ~ -1e-18)
+                    gap = level - now[0]
+                    rising = gap > 0 if abs(gap) > tol else next(
+                        (d > 0 for d in ahead[1:] if abs(d) > DERIVATIVE_ZERO), False)
+                    if rising and self._shape(t, now, level, why):
                         return
                     # a fall is not shaped: the pump's fastest fall is its coast at 0 Hz, and a reference
                     # slower than the kernel's would only dose glue onto fewer chips; nor a rise no rise fits
                     self._pending = why
-                    self.changes_refused.append((float(t), why + (" (a fall: the kernel's reference kept, the "
-                                                                  "pump coasts)" if ahead[1] <= 0 else "")))
+                    self.changes_refused.append((float(t), why + ("" if rising else " (a fall: the kernel's "
+                                                                  "reference kept, the pump coasts)")))
             else:
                 self._pending = None
         if self._move is not None:
