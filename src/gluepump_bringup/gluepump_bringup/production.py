@@ -66,19 +66,14 @@ FILL_S = (30.0, 60.0, 90.0, 180.0)
 
 def parts(scenario: Scenario, t: np.ndarray) -> dict[str, np.ndarray]:
     """Masks over the times ``t`` (at the blender): start, dropout, changes (module docstring)."""
-    belt = scenario.data["belt_scale"]
-    chips = belt.get("chips", {}) or {}
-    delay = float(belt["transport_delay"])
+    scale = scenario.build_belt_scale()  # the scenario's chips as the run weighs them (its defaults too)
+    chips, delay = scale.chips, scale.transport_delay
     start = t < START_S
     dropout = np.zeros(len(t), dtype=bool)
-    drops = chips.get("dropouts", {}) or {}
-    rise = float(drops.get("rise", 30.0))
-    for s, d in zip(drops.get("starts", ()), drops.get("durations", ()), strict=True):
-        dropout |= (t >= s + delay) & (t < s + d + rise + delay + DROPOUT_AFTER_S)
+    for s, d in zip(chips.dropout_starts, chips.dropout_durations, strict=True):
+        dropout |= (t >= s + delay) & (t < s + d + chips.rise + delay + DROPOUT_AFTER_S)
     changes = np.zeros(len(t), dtype=bool)
-    steps = chips.get("steps", {}) or {}
-    ramp = float(steps.get("ramp", 20.0))
-    events = [float(v) + ramp / 2 for v in steps.get("times", ())]
+    events = [v + chips.step_ramp / 2 for v in chips.step_times]
     sched = ((scenario.data["setpoint"].get("recipe", {}) or {}).get("schedule", {}) or {})
     if "ratios" in sched:
         events += [float(v) for v in sched.get("times", ())]
@@ -232,7 +227,7 @@ def block_layers(_scenario: Scenario, _results: Any = None, controller: str = "p
 def block_fill(scenario: Scenario, results: dict[str, tuple[Trace, dict]], controller: str = "ppc_smdsc") -> str:
     """PPC-SMDSC over the shift with the chips' fill at each of FILL_S and at the scenario's own
     (its run from ``results`` when there): the metrics, the start's and the dropout's shares."""
-    own = float(((scenario.data["belt_scale"].get("chips", {}) or {}).get("dropouts", {}) or {}).get("rise", 30.0))
+    own = scenario.build_belt_scale().chips.rise
     lines = [f"`python -m gluepump_bringup.production --blocks fill` ({scenario.name}, {scenario.duration:g} s "
              f"headless each, {controller}; `belt_scale.chips.dropouts.rise`, the start's and the restart's fill):", "",
              "| fill (s) | glue mass error (%) | ratio error RMS (%) | ratio error max (%) | start's share of the "

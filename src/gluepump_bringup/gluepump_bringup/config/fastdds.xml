@@ -28,9 +28,10 @@
      and lost for good (the README fault table). At 50 ms it is repaired within about 60 ms.
   3. The participants' initial announcements: 30 at 100 ms (3 s) instead of Fast DDS's 5 (0.5 s).
      The bringup starts its six node processes together on two cores, and a node still importing
-     Python missed its peers' five announcements; as far as the timings show, the two then met at the next periodic one, 3 s
-     later. A 0.5 s lockstep run took 10.2-10.6 s from the command to its exit with 5, and
-     6.9-7.7 s with 30 (three runs each, 2026-12-23).
+     Python missed its peers' five announcements; as far as the timings show, the two then met
+     at the next periodic one, 3 s later. `python -m gluepump_bringup.run --scenario case2-sine
+     --duration 0.5 --json --no-report` took 10.2-11.9 s from the command to its exit with 5 and
+     6.9-9.4 s with 30 (five runs each, the last two alternating, 2026-12-23).
 
   ROS QoS (history, depth, reliability, durability) still comes from the code.
 -->

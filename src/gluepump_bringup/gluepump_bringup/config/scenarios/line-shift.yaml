@@ -27,8 +27,8 @@ belt_scale:
       # level, on the line's start ramp, which a start sequence sets to what its slowest dosing follows: the GMD-A
       # pump's least rise from rest to the line's 10 L/min is 139.7 s (PumpLimits.least_rise: the drive's 0.52 Hz/s at
       # 0.8 of it, the 11.5 s dead time and 31.6 s lag), so 140 s. A faster fill cannot be dosed at its ratio: with 30 s
-      # (until 2026-12-23) the start and the restart held 88 % of the shift's squared ratio error (docs/production.md,
-      # the fill block)
+      # (until 2026-12-23) the start and the restart hold 89 % of the shift's squared ratio error (docs/production.md,
+      # the fill block's 30 s row)
       rise: 140.0
   accuracy: 0.01             # decision: class 1 (the issue's 0.5-1 %, the worse end): std of one 0.1 s reading 1 % of the flow
   bias: 0.0                  # decision: a calibrated scale (a calibration error is the scale's, not the loop's)
