@@ -9,6 +9,11 @@ stamp is how long after the sample instant each stage's output reached the recor
 plant's measurement (one hop), the observers' estimates (two hops), the controller's command
 (three hops). The differences between the stages are the per-hop costs (the recorder's own
 take adds the same to each). Percentiles over the run, in ms.
+
+The recorder also keeps when each message was written by its publisher (MCAP publish_time,
+the DDS source timestamp), so the second table splits the path sample by sample without the
+recorder's own take in it: from the plant's state to each observer's estimate, from the later
+estimate to the controller's command.
 """
 
 from __future__ import annotations
@@ -37,6 +42,52 @@ def stage_delays_ms(bag_dir: Path, ns: str) -> dict[str, np.ndarray]:
     return out
 
 
+#: the hops of a sample's path, by publish time: (label, from topics (the latest of), to topic)
+HOPS = (("state -> ESO1 estimate (hop + ESO1)", ("state",), "observers/eso1"),
+        ("state -> ESO2 estimate (hop + ESO2)", ("state",), "observers/eso2"),
+        ("later estimate -> command (hop + controller)", ("observers/eso1", "observers/eso2"),
+         "inverter/frequency_cmd"),
+        ("state -> command", ("state",), "inverter/frequency_cmd"))
+
+
+def publish_times_ns(bag_dir: Path, ns: str) -> dict[str, dict[int, int]]:
+    """Per topic of the path: header stamp -> publish time (ns) of every message."""
+    from mcap_ros2.decoder import DecoderFactory
+
+    from gluepump_bringup.bag.reader import iter_messages
+
+    topics = {f"{ns}/{t}": t for t in ("state", *(t for t, _ in STAGES))}
+    factory, decoders = DecoderFactory(), {}
+    out: dict[str, dict[int, int]] = {t: {} for t in topics.values()}
+    for item in iter_messages(bag_dir, topics):
+        key = item.channel.id
+        if key not in decoders:
+            decoders[key] = factory.decoder_for(item.channel.message_encoding, item.schema)
+        stamp = decoders[key](item.message.data).header.stamp
+        out[topics[item.topic]][stamp.sec * 10**9 + stamp.nanosec] = item.message.publish_time
+    return out
+
+
+def hop_delays_ms(sent: dict[str, dict[int, int]]) -> dict[str, np.ndarray]:
+    """Per hop (``HOPS``), over the samples that have all its messages: publish time of the
+    hop's output minus the latest publish time of its inputs, in ms."""
+    out = {}
+    for label, sources, target in HOPS:
+        d = [(t - max(sent[s][k] for s in sources)) / 1e6 for k, t in sent[target].items()
+             if all(k in sent[s] for s in sources)]
+        out[label] = np.array(d)
+    return out
+
+
+def hop_table(delays: dict[str, np.ndarray]) -> list[str]:
+    lines = ["| hop (by publish times) | samples | p50 / p90 / p99 / max ms |", "|---|---:|---:|"]
+    for label, d in delays.items():
+        cells = (" / ".join(f"{np.percentile(d, q):.2f}" for q in (50, 90, 99)) + f" / {d.max():.2f}"
+                 if len(d) else "–")
+        lines.append(f"| {label} | {len(d)} | {cells} |")
+    return lines
+
+
 def table(delays: dict[str, np.ndarray]) -> list[str]:
     lines = ["| stage (topic) | messages | after the sample instant p50 / p99 / max ms | added by the stage p50 ms |",
              "|---|---:|---:|---:|"]
@@ -63,7 +114,10 @@ def main(argv: list[str] | None = None) -> int:
     if not bag.is_dir():
         print(f"error: {bag} is not a bag directory (a realtime run's RUN_DIR holds one)", file=sys.stderr)
         return 2
-    print("\n".join(table(stage_delays_ms(bag, args.namespace.rstrip("/")))))
+    ns = args.namespace.rstrip("/")
+    print("\n".join(table(stage_delays_ms(bag, ns))))
+    print()
+    print("\n".join(hop_table(hop_delays_ms(publish_times_ns(bag, ns)))))
     return 0
 
 

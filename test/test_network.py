@@ -1,6 +1,6 @@
 """The line split over a real network link: the plant and the recorder in one Linux network
 namespace, the controller, both observers and the setpoint in another, a veth pair between
-them, random packet loss (nftables) of 0, 1 and 5 %, and a cut link that the plant's command
+them, random packet loss (nftables) of 0 and 5 %, and a cut link that the plant's command
 watchdog must turn into a stopped pump. Realtime mode, gmd-a-fast (the 1 kHz load profile). Needs root for ``ip netns``
 and ``nft`` (skipped, saying why, where they are missing); the machinery is bench/network.py.
 
@@ -28,7 +28,7 @@ import network as net  # bench/network.py
 from gluepump_bringup.bag import read_bag
 
 NS = "/gluepump"
-LOSS_RATES = (0, 1, 5)
+LOSS_RATES = (0, 5)  # (bench/network.py runs 1 % too; here the CI's 20 min keep two)
 DURATION_S = 6.0
 CUT_DURATION_S = 6.0
 #: the cut test runs gmd-a-fast at 5 ms (200 Hz) instead of 1 ms: the same loop (headless, 8 s: iae 51.137

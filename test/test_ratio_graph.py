@@ -95,8 +95,8 @@ LATE_SAMPLES = 1
 
 def test_ratio_control_in_realtime_follows_the_chips_as_headless(tmp_path):
     """Ratio control on the wall clock (the scale and the setpoint node on the plant's wall
-    schedule, the setpoint holding the newest reading): 60 s of line-shift with the chips from
-    1 s and a 20 s belt, six node processes and the scale in realtime at 10 Hz. Every scale
+    schedule, the setpoint holding the newest reading): 45 s of line-shift with the chips from
+    1 s rising over 20 s and a 20 s belt, six node processes and the scale in realtime at 10 Hz. Every scale
     reading and demand is recorded, nothing is refused, and the chip flow weighed and the glue
     demanded at the blender are the headless run's sample by sample, each between the headless
     values of the sample before and its own (the scale and the setpoint node tick on the same
@@ -112,8 +112,10 @@ def test_ratio_control_in_realtime_follows_the_chips_as_headless(tmp_path):
 
     from gluepump_bringup.bagtrace import trace_from_bag
 
-    cut = {"extends": "line-shift", "name": "line-shift-realtime", "duration": 60.0,
-           "belt_scale": {"chips": {"start": 1.0, "dropouts": {"rise": 30.0}}, "transport_delay": 20.0},
+    # 45 s: the chips' glue is all at the blender by 41 s (a CI budget; the headless yd at the
+    # end is 1.5 L/min rising 0.05 per 0.5 s, so a 0.5 s late start costs 3 % of the 5 % below)
+    cut = {"extends": "line-shift", "name": "line-shift-realtime", "duration": 45.0,
+           "belt_scale": {"chips": {"start": 1.0, "dropouts": {"rise": 20.0}}, "transport_delay": 20.0},
            "setpoint": {"recipe": {"smoothing": 10.0}}}
     path = tmp_path / "line-shift-realtime.yaml"
     path.write_text(yaml.safe_dump(cut))
@@ -123,7 +125,7 @@ def test_ratio_control_in_realtime_follows_the_chips_as_headless(tmp_path):
                           capture_output=True, text=True, timeout=300)
     graph = json.loads(proc.stdout)
     assert graph["status"] in ("ok", "messages_lost"), (graph["status"], graph.get("failure"), proc.stderr[-3000:])
-    samples = round(60.0 / 0.1)
+    samples = round(45.0 / 0.1)
     for topic in ("belt_scale/mass_flow", "setpoint/demand"):
         assert graph["messages_recorded"][f"/ratio_rt/{topic}"] >= samples - 2, (topic, graph["messages_recorded"])
     assert not graph["inputs_refused"], graph["inputs_refused"]
@@ -142,6 +144,6 @@ def test_ratio_control_in_realtime_follows_the_chips_as_headless(tmp_path):
     assert np.nanmax(trace["glue_demand"]) > 9.0  # the chips and their glue came
     # the shaped reference starts when the setpoint node has seen the chips: in realtime up to
     # a few samples later than headless (one run: 0.5 s; the start's segment is planned from
-    # there), so it is compared at the end of its rise's first minute, to 5 %
+    # there), so it is compared at the end of the run, to 5 %
     got_yd, want_yd = np.asarray(trace["yd"])[samples - 1], np.asarray(headless["yd"])[samples - 1]
     assert want_yd > 0.1 and abs(got_yd - want_yd) <= 0.05 * want_yd, (got_yd, want_yd)

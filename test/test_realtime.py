@@ -18,6 +18,7 @@ import pytest
 
 from gluepump_common.realtime import (
     WallSchedule,
+    awaited_window,
     clock_drift_s,
     realtime_request_from_env,
     request_realtime,
@@ -90,6 +91,38 @@ def test_realtime_os_requests_are_optional_and_refusals_reported(monkeypatch):
     got = request_realtime(10, {0}, False)
     assert got["scheduler"].startswith("refused") and "not permitted" in got["scheduler"]
     assert got["affinity"].startswith("refused")
+
+
+def test_the_awaited_window_lies_around_the_next_samples_instant():
+    # sample stamped 30 ms ago on the system clock: the next one's instant is dt - 30 ms from now
+    wall_ns, mono = 5_000_000_000, 100.0
+    start, end = awaited_window(wall_ns - 30_000_000, 0.1, 0.003, 0.02, wall_ns=wall_ns, mono=mono)
+    assert start == pytest.approx(100.0 + 0.07 - 0.003, abs=1e-12)
+    assert end == pytest.approx(100.0 + 0.07 + 0.02, abs=1e-12)
+
+
+def test_the_sample_path_runs_in_priority_order_and_drops_below_it_once_answered():
+    """Under SCHED_FIFO (GLUEPUMP_RT_PRIORITY = P) whichever node a sample is at outranks the
+    nodes it has left or not reached: the plant's DDS threads (the command's arrival) first,
+    the observers (their estimates), the controller, the setpoint node; the recorder below P, and
+    a node that answered its sample drops to P - 1 (node_base.OFF_PATH)."""
+    from gluepump_bringup.recorder_node import RecorderNode
+    from gluepump_bringup.setpoint_node import SetpointNode
+    from gluepump_common.node_base import OFF_PATH, path_priority
+    from gluepump_controller.controller_node import ControllerNode
+    from gluepump_observers.eso1_node import Eso1Node
+    from gluepump_observers.eso2_node import Eso2Node
+    from gluepump_plant.plant_node import PlantNode
+
+    def at(node, base=20):
+        return path_priority(base, node.PATH_PRIORITY)
+
+    assert at(PlantNode) > at(Eso1Node) == at(Eso2Node) > at(ControllerNode) > at(SetpointNode) > 20
+    assert at(RecorderNode) < 20 and path_priority(20, OFF_PATH) < min(at(n) for n in (
+        PlantNode, Eso1Node, Eso2Node, ControllerNode, SetpointNode))
+    assert path_priority(20, PlantNode.LOOP_PRIORITY) < at(ControllerNode)  # its loop yields to the path
+    assert path_priority(0, 4) == 0  # no priority asked: SCHED_OTHER for every node
+    assert path_priority(99, 4) == 99 and path_priority(1, OFF_PATH) == 1  # within SCHED_FIFO's 1..99
 
 
 # ---- the node graph --------------------------------------------------------------------------
@@ -229,9 +262,7 @@ def test_progress_goes_to_a_terminal_stderr_and_never_to_stdout_under_json(tmp_p
     code, stdout, terminal = run_with_terminal_stderr(tmp_path / "b", "--scenario", "case2-sine", "--duration",
                                                       "1.5", "--json", "--quiet")
     assert code == 0 and "[gluepump] t " not in terminal, terminal
-    # not a terminal: no progress either (test_graph's runs pipe stderr)
-    code, _metrics, stderr = finish(start_run(tmp_path / "c", "--scenario", "case2-sine", "--duration", "0.5"))
-    assert code == 0 and "[gluepump] t " not in stderr
+    # not a terminal: no progress either (the killed-node test below checks its piped stderr)
 
 
 #: this machine is shared and loaded (2 cores, ~5 engineers): 2 s is the target, the margin is for
@@ -255,6 +286,7 @@ def test_a_killed_node_ends_the_run_promptly_with_the_bag_finalized_naming_the_n
     assert "node eso1 exited with code -9" in metrics["failure"], metrics["failure"]
     assert "node eso1 exited with code -9; stopping the line and finalizing the bag" in stderr, stderr
     assert "line stopped and bag finalized in" in stderr
+    assert "[gluepump] t " not in stderr  # a pipe, not a terminal: no progress line
     assert exit_after < DEATH_EXIT_BOUND_S, f"the bringup exited {exit_after:.2f} s after the kill; {stderr}"
     bag = decode_bag(out / "bag")  # finalized: its summary reads
     assert len(bag["messages"][f"{NS}/state"]) > 100

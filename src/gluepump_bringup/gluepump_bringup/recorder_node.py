@@ -58,6 +58,7 @@ DRAIN_MAX_S = 5.0
 
 
 class RecorderNode(GluepumpNode):
+    PATH_PRIORITY = -1
     PARAMETERS = ALL
 
     def __init__(self, params_file: str | None = None) -> None:
@@ -87,20 +88,24 @@ class RecorderNode(GluepumpNode):
                 publisher = topic_source(topic, self.get_namespace(), self.run_id, self.shared_namespace)
                 source = publisher.encode() if publisher else None
                 self.sample_subscription(msg_type, topic, self._writer_for(full_name, source), qos=RECORDER_QOS,
-                                         raw=True)
+                                         raw=True, with_info=True)
 
     def _writer_for(self, full_name: str, source: bytes | None = None):
         """The writer of one topic; with ``source``, it also counts the messages that came from
         the line's publisher (``recorded_from_line``: what the loss check compares with what the
-        line published, a stranger's messages on the topic are recorded but not counted there)."""
-        def write(serialized: bytes) -> None:
+        line published, a stranger's messages on the topic are recorded but not counted there).
+        Each message is logged when taken and published (MCAP ``publish_time``, rosbag2's send
+        timestamp) when its publisher wrote it, as the DDS reports it (``info``; the take time
+        where it has none)."""
+        def write(serialized: bytes, info: dict | None = None) -> None:
             now = time.time_ns()
+            sent = info.get("source_timestamp") if info else None
             self.last_message = time.monotonic()
             if self.write_errors:
                 self.write_errors += 1  # counted as lost: the file after a failed write is not trusted
                 return
             try:
-                self.bag.write(full_name, serialized, now)
+                self.bag.write(full_name, serialized, now, publish_time_ns=sent if sent and sent > 0 else None)
             except OSError as exc:  # a full disk or a vanished directory: say so at once
                 self.write_errors += 1
                 self.fail(f"cannot write the bag: {exc}; what was flushed before stays readable", code=4)

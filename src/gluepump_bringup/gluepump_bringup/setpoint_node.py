@@ -57,6 +57,7 @@ from gluepump_controller.interface import check_setpoint
 
 
 class SetpointNode(GluepumpNode):
+    PATH_PRIORITY = 1
     PARAMETERS = ALL
 
     def __init__(self, params_file: str | None = None) -> None:

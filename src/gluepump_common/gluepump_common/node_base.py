@@ -17,6 +17,13 @@ more CPU than there is, and the recorder fell behind and lost samples. Everythin
 (parameter services, diagnostics) is served by a SingleThreadedExecutor every 50 ms
 (``serve_ready``). ``GLUEPUMP_EXECUTOR=events`` or ``=single`` hands everything to that
 executor instead (for the benchmark).
+
+Realtime at a line rate (a sample time of ``SLACK_MIN_DT_S`` or more) each node tells its loop
+when it has answered a sample (``await_next``): its housekeeping then stays out of the next
+sample's window, the garbage collector runs only there, and under SCHED_FIFO the node drops
+below the nodes the sample is still on. Each node's priority follows the sample path
+(``PATH_PRIORITY``): at 10 Hz on two cores that took the sensor-to-command p99 from 3.1 to
+about 2 ms (bench/results.md section 6).
 """
 
 from __future__ import annotations
@@ -64,7 +71,7 @@ from gluepump_common.messages import (
 )
 from gluepump_common.parameters import COMMON, ParameterTable, describe, unflatten
 from gluepump_common.rclpy_private import new_wait_set
-from gluepump_common.realtime import realtime_request_from_env, request_realtime
+from gluepump_common.realtime import awaited_window, realtime_request_from_env, request_realtime
 
 #: how often the executor serves what is not on the sample path (parameters, diagnostics), s
 SERVICE_PERIOD_S = 0.05
@@ -75,6 +82,23 @@ UNNAMED_NODE = "_NODE_NAME_UNKNOWN_"
 ACK_WAIT_S = 1.5
 #: the same after SIGTERM: the bringup stops a line whose node died (that reader never acks)
 FAST_ACK_WAIT_S = 0.3
+
+#: realtime at a sample time of at least this (s): the node keeps its sample path hot and its
+#: housekeeping in the slack between samples (``GluepumpNode.await_next``); at 1 kHz there is no
+#: slack to keep it in
+SLACK_MIN_DT_S = 0.01
+#: housekeeping (parameter services, diagnostics, garbage collection) stays out of the window
+#: from QUIET_BEFORE_S before the awaited sample's instant until the node has answered it (at
+#: most AWAITED_AFTER_S after the instant), s
+QUIET_BEFORE_S, AWAITED_AFTER_S = 0.003, 0.02
+#: a full garbage collection at most this often, in the slack (realtime, slack kept), s
+FULL_GC_PERIOD_S = 30.0
+
+#: realtime, SCHED_FIFO asked (GLUEPUMP_RT_PRIORITY = P): each node runs at P plus its
+#: ``PATH_PRIORITY``, so that whichever node the sample is at runs first (plant P+4, observers
+#: P+3, controller P+2, setpoint P+1, recorder P-1), and drops to P + OFF_PATH once it has
+#: answered its sample (``await_next``)
+OFF_PATH = -1
 
 #: parameters a node may change at run time (all others are read-only)
 RUNTIME_PREFIXES = ("gains.", "setpoint.value", "setpoint.recipe.ratio", "setpoint.recipe.solids")
@@ -180,6 +204,9 @@ class GluepumpNode(Node):
     tables of its own package and of what it runs; gluepump_common.parameters)."""
 
     PARAMETERS: ParameterTable = COMMON
+    #: realtime, SCHED_FIFO asked: the node's priority above GLUEPUMP_RT_PRIORITY, in the order
+    #: the sample path runs (run_node)
+    PATH_PRIORITY = 0
 
     def __init__(self, name: str, params_file: str | None = None) -> None:
         super().__init__(name)
@@ -219,6 +246,14 @@ class GluepumpNode(Node):
         self._throttle: dict[str, float] = {}
         self.realtime_os: dict[str, str] = {}  # what the OS granted a realtime node (run_node)
         self._progress: ProgressWriter | None = None
+        # realtime with slack between samples (await_next): the awaited sample's window
+        self.slack_kept = (self.mode == "realtime" and float(self.config.get("sample_time", 1e-3)) >= SLACK_MIN_DT_S
+                           and os.environ.get("GLUEPUMP_RT_SLACK", "1") != "0")
+        self._awaited: tuple[float, float] | None = None  # (window start, end), monotonic s
+        self._next_full_gc = 0.0
+        self.path_priority = 0  # SCHED_FIFO priority granted on the sample path (run_node)
+        self.off_path_priority = 0
+        self._off_path = False
         diag_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, diag_qos)
         self.create_timer(0.25, self.publish_diagnostics, clock=self._wall)
@@ -284,13 +319,16 @@ class GluepumpNode(Node):
         return pub
 
     def sample_subscription(self, msg_type: type, topic: str, callback, qos: QoSProfile | None = None,
-                            raw: bool = False, needs_publisher: bool = True, convert=None) -> Any:
+                            raw: bool = False, needs_publisher: bool = True, convert=None,
+                            with_info: bool = False) -> Any:
         """A subscription on the sample path, served by the node's own loop.
 
         Lockstep needs every sample (deep queue); realtime control a short queue whose newest
         accepted sample the node keeps. ``qos`` overrides that (the recorder keeps every
         sample in both modes); ``raw`` hands the callback the serialized bytes.
-        ``needs_publisher``: readiness waits for a publisher.
+        ``needs_publisher``: readiness waits for a publisher. ``with_info``: the callback gets
+        ``(message, info)``, info being rmw's message info (``source_timestamp``: when the
+        publisher wrote it, system clock ns; ``received_timestamp``).
 
         ``convert`` (a ``*_from_msg`` of gluepump_common.messages): the message is taken through
         an ``InputGate`` (only from the line's publisher of ``topic``, converted, its stamp on
@@ -309,6 +347,7 @@ class GluepumpNode(Node):
             else:
                 callback = self._intake(topic, convert, callback)
         sub = self.create_subscription(msg_type, topic, callback, qos, callback_group=group, raw=raw)
+        sub.gluepump_with_info = with_info
         self._taken.append(sub)
         self._wait_set = None  # made anew for the new set of subscriptions
         if needs_publisher:
@@ -412,6 +451,9 @@ class GluepumpNode(Node):
         timer = self._sample_timer
         if timer is not None:
             max_wait = min(max_wait, timer.wait_time(time.monotonic()))
+        if self._off_path:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.path_priority))
+            self._off_path = False
         if self._taken and max_wait > 0.0:
             self._wait_for_samples(max_wait)
         elif max_wait > 0.0:
@@ -425,18 +467,57 @@ class GluepumpNode(Node):
             timer.run_if_due(time.monotonic())
         return taken
 
+    def await_next(self, stamp_ns: int) -> None:
+        """Realtime, with slack between samples: the node has answered the sample stamped
+        ``stamp_ns``; its next work comes with the next sample, at the instant stamp + dt.
+
+        Housekeeping (parameter services, diagnostics, the garbage collector) stays out of the
+        window from ``QUIET_BEFORE_S`` before that instant until the node calls this again (at
+        most ``AWAITED_AFTER_S`` after it), so that it never delays a sample. Under SCHED_FIFO
+        the node drops to the off-path priority until it waits again: what it does after
+        answering (an observer's update, the controller's status) yields to the nodes the
+        sample is still on. Measured effect: bench/results.md section 6."""
+        if not self.slack_kept:
+            return
+        if self.path_priority and not self._off_path:
+            # what the node does after answering (an observer's update, the status) yields to
+            # the nodes still on the path; the wait for the next sample restores the priority
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.off_path_priority))
+            self._off_path = True
+        self._awaited = awaited_window(stamp_ns, float(self.config.get("sample_time", 1e-3)),
+                                       QUIET_BEFORE_S, AWAITED_AFTER_S)
+
+    def quiet(self, now: float) -> bool:
+        """Whether housekeeping should wait: the awaited sample's window is open."""
+        return self._awaited is not None and self._awaited[0] <= now < self._awaited[1]
+
+    def housekeeping_gc(self, now: float) -> None:
+        """Realtime with slack: the garbage collector runs here, between samples, not wherever
+        an allocation on the sample path happens to trigger it (run_node disables it)."""
+        import gc
+
+        if now >= self._next_full_gc:
+            gc.collect()
+            self._next_full_gc = now + FULL_GC_PERIOD_S
+        else:
+            gc.collect(1)
+
     def take_samples(self) -> int:
         """Run the callback of every queued sample, subscription by subscription."""
         taken = 0
         for sub in self._taken:
             handle = sub.handle
+            with_info = sub.gluepump_with_info
             while True:
                 with handle:
                     got = handle.take_message(sub.msg_type, sub.raw)
                 if got is None:
                     break
                 taken += 1
-                sub.callback(got[0])
+                if with_info:
+                    sub.callback(*got)
+                else:
+                    sub.callback(got[0])
         return taken
 
     def _wait_for_samples(self, timeout: float) -> None:
@@ -554,6 +635,7 @@ class GluepumpNode(Node):
     # ---- shutdown ----------------------------------------------------------------------
     def on_stop(self) -> None:
         """Called once when the spin loop ends, before ``finish`` (a driver stops its pump here)."""
+
     def report(self) -> dict[str, Any]:
         """What the node writes to RUN_DIR/nodes/<name>.json at the end."""
         refused: dict[str, dict[str, int]] = {}
@@ -562,7 +644,8 @@ class GluepumpNode(Node):
         return {"node": self.node_key, "published": dict(self.published),
                 "published_stamp_sum_ns": dict(self.published_stamp_sum), "exit_code": self.exit_code,
                 "refused": refused, "foreign_publishers": {t: sorted(n) for t, n in self.foreign_publishers.items()},
-                "realtime_os": self.realtime_os or None}
+                "realtime_os": self.realtime_os or None,
+                "housekeeping_in_slack": self.slack_kept}
 
     def finish(self, ack_wait: float = ACK_WAIT_S) -> None:
         """Wait until every reader acknowledged every sample, then write the report."""
@@ -620,6 +703,12 @@ def _mode_in(params_file: str | None) -> str | None:
     return None
 
 
+def path_priority(base: int, offset: int) -> int:
+    """The SCHED_FIFO priority of a node ``offset`` above ``base`` (GLUEPUMP_RT_PRIORITY), in
+    1..99; 0 (SCHED_OTHER) when no priority was asked."""
+    return max(1, min(99, base + offset)) if base > 0 else 0
+
+
 def run_node(factory, argv: list[str] | None = None) -> int:
     """Spin a node until it is done or SIGINT/SIGTERM arrives, then shut it down in order.
 
@@ -631,11 +720,14 @@ def run_node(factory, argv: list[str] | None = None) -> int:
     """
     argv = list(sys.argv if argv is None else argv)
     granted: dict[str, str] = {}
+    base_priority = priority = 0
     try:
         if _mode_in(params_file_from_argv(argv)) == "realtime":
             # SCHED_FIFO, affinity, mlockall before rclpy starts its threads, so that Fast DDS's
             # receive threads inherit the policy; each optional, a refusal is reported
-            granted = request_realtime(*realtime_request_from_env())
+            base_priority, cpus, lock = realtime_request_from_env()
+            priority = path_priority(base_priority, getattr(factory, "PATH_PRIORITY", 0))
+            granted = request_realtime(priority, cpus, lock)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -653,17 +745,31 @@ def run_node(factory, argv: list[str] | None = None) -> int:
         node = factory(params_file_from_argv(argv))
         if node.mode == "realtime":
             node.realtime_os = granted
+            if granted.get("scheduler", "").startswith("SCHED_FIFO"):
+                node.path_priority, node.off_path_priority = priority, path_priority(base_priority, OFF_PATH)
+                loop = getattr(factory, "LOOP_PRIORITY", None)
+                if loop is not None:  # the node's loop below its DDS threads (which inherited ``priority``)
+                    node.path_priority = path_priority(base_priority, loop)
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(node.path_priority))
+                    granted["scheduler"] += f" (its DDS threads; its loop SCHED_FIFO {node.path_priority})"
             node.get_logger().info(f"realtime OS requests: {granted}")
         executor = make_executor()
         executor.add_node(node)
         profiler = _profiler_for(node)
         if node._own_loop:
             next_service = 0.0
+            if node.slack_kept:
+                import gc
+
+                gc.freeze()  # what start-up made is never collected again
+                gc.disable()  # collected in the slack (housekeeping_gc)
             while not node.done and stop["signal"] is None:
                 node.serve_samples(SERVICE_PERIOD_S)
                 now = time.monotonic()
-                if now >= next_service:  # parameters, diagnostics, lockstep watchdog
+                if now >= next_service and not node.quiet(now):  # parameters, diagnostics, lockstep watchdog
                     serve_ready(executor)
+                    if node.slack_kept:
+                        node.housekeeping_gc(now)
                     next_service = now + SERVICE_PERIOD_S
         else:
             while not node.done and stop["signal"] is None:

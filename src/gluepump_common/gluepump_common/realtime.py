@@ -102,6 +102,16 @@ class WallSchedule:
         return late
 
 
+def awaited_window(stamp_ns: int, dt: float, lead: float, after: float, wall_ns: int | None = None,
+                   mono: float | None = None) -> tuple[float, float]:
+    """The monotonic window (s) around the instant of the sample after the one stamped
+    ``stamp_ns`` (system clock, ns): from ``lead`` before that instant to ``after`` after it."""
+    wall_ns = time.time_ns() if wall_ns is None else wall_ns
+    mono = time.monotonic() if mono is None else mono
+    instant = mono + (stamp_ns - wall_ns) * 1e-9 + dt
+    return instant - lead, instant + after
+
+
 def clock_drift_s(sample_times_s: Any, wall_times_s: Any) -> float | None:
     """Last sample's time minus the wall time elapsed since the first (s): 0 for a clock that
     holds, -T for a run whose samples fell T seconds behind the wall. ``sample_times_s``: the

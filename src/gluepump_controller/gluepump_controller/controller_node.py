@@ -69,6 +69,7 @@ INPUTS = ("state", "setpoint", "eso1", "eso2")
 
 
 class ControllerNode(GluepumpNode):
+    PATH_PRIORITY = 2
     PARAMETERS = merged(COMMON, PLANT, CONTROLLER)
 
     def __init__(self, params_file: str | None = None) -> None:
@@ -165,6 +166,7 @@ class ControllerNode(GluepumpNode):
     def send(self, stamp: int, out: ControlOutput, ref: np.ndarray) -> None:
         """Publish the command and the status, which carries ``ref``, the setpoint used."""
         self.publish_values(COMMAND, (out.u,), stamp)
+        self.await_next(stamp)
         code = STATUS_CODES.index(out.status)
         self.publish_values(STATUS, [*out.term_values(), float(code), *ref.tolist()], stamp)
         self.status_counts[out.status] = self.status_counts.get(out.status, 0) + 1

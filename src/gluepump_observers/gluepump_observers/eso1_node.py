@@ -19,6 +19,7 @@ from gluepump_plant.parameters import PLANT
 
 
 class Eso1Node(GluepumpNode):
+    PATH_PRIORITY = 3
     PARAMETERS = merged(COMMON, PLANT, OBSERVERS)
 
     def __init__(self, params_file: str | None = None) -> None:
@@ -49,6 +50,7 @@ class Eso1Node(GluepumpNode):
                 self.held_steps += missed
         self.last_used = stamp
         self.publish_values(ESO1, self.eso.observe(measured), stamp)
+        self.await_next(stamp)
         self.eso.update(measured)
         self.last_measured = measured
 

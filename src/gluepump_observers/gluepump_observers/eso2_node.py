@@ -30,6 +30,7 @@ from gluepump_plant.parameters import PLANT
 
 
 class Eso2Node(GluepumpNode):
+    PATH_PRIORITY = 3
     PARAMETERS = merged(COMMON, PLANT, OBSERVERS)
 
     def __init__(self, params_file: str | None = None) -> None:
@@ -86,6 +87,7 @@ class Eso2Node(GluepumpNode):
                 self.held_steps += missed
         self.last_used = stamp
         self.publish_values(ESO2, self.eso.observe(measured), stamp)
+        self.await_next(stamp)
         self.eso.update(measured, self.latest_u)
         self.last_measured = measured
 

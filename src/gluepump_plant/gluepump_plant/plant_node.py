@@ -67,6 +67,8 @@ def percentiles(values: list[float]) -> dict[str, float | None]:
 
 
 class PlantNode(GluepumpNode):
+    PATH_PRIORITY = 4
+    LOOP_PRIORITY = 1
     PARAMETERS = merged(COMMON, PLANT)
 
     def __init__(self, params_file: str | None = None) -> None:
@@ -100,6 +102,7 @@ class PlantNode(GluepumpNode):
         self.inverter.set_watchdog(float(act.get("watchdog_timeout", 0.5)), float(act.get("safe_command", 0.0)),
                                    startup_grace=STARTUP_COMMAND_GRACE_S)
         self.pending_truth: tuple[list[float], int] | None = None  # plant/truth of the last sample applied
+        self.pending_flow: tuple[list[float], int] | None = None  # flow of the newest sample, not yet sent
         self.sent_wall: dict[int, float] = {}
         self.latencies_ms: list[float] = []
         self.commands_missed = 0  # samples sent whose command never came (the newer one came first)
@@ -156,16 +159,31 @@ class PlantNode(GluepumpNode):
         if self.mode == "lockstep":
             self.publish_clock(stamp)
         measured = sample.measured.tolist()
-        self.publish_values(STATE, measured, stamp)
+        # the latency is counted from before the publish: with the readers at a higher priority
+        # (PATH_PRIORITY) the publish returns only after they have run
         self.sent_wall[sample.k] = time.monotonic()
+        self.publish_values(STATE, measured, stamp)
         self.last_progress = time.monotonic()
-        self.publish_values(FLOW, measured[:1], stamp)
+        self.pending_flow = (measured[:1], stamp)
+        if self.mode == "lockstep":
+            self.publish_off_path()
+
+    def publish_off_path(self) -> None:
+        """Flow and the truth of the sample before: only the recorder (and a user's echo)
+        read them. Realtime: once the sample's command is in (or at the next sample), so
+        that the plant, first in the sample path's priorities (PATH_PRIORITY), is idle while
+        the observers and the controller run."""
+        if self.pending_flow is not None:
+            values, stamp = self.pending_flow
+            self.pending_flow = None
+            self.publish_values(FLOW, values, stamp)
         self.publish_truth()
 
     def apply(self, u: float) -> None:
         """Advance the line with u and publish the frequency applied in the sample just
         finished (ESO2 waits for it); its truth follows the next sample's state
         (``publish_truth``)."""
+        self.publish_off_path()  # what a sample whose command never came still holds
         sample = self.line.sample()
         applied = self.line.advance(u)
         stamp = self.stamp_ns(sample.k)
@@ -173,7 +191,7 @@ class PlantNode(GluepumpNode):
         self.pending_truth = ([*sample.true_state.tolist(), sample.xe1, sample.xe2, sample.d1, sample.d2, applied],
                               stamp)
         if self.line.k >= self.samples:
-            self.publish_truth()
+            self.publish_off_path()
             self.get_logger().info(f"run complete: {self.samples} samples")
             self.set_status(DiagnosticStatus.OK, "done")
             self.done = True
@@ -200,6 +218,8 @@ class PlantNode(GluepumpNode):
             # plant took it: a command queued before a stall (of the controller, or of this loop)
             # and taken after it must not keep the inverter running through the stall
             self.inverter.command(u, max(self.inverter.command_time, min(time.monotonic(), self.schedule.due_time(k))))
+            self.await_next(stamp)  # the next sample: its tick, then its command
+            self.publish_off_path()
         else:
             if not self.done and k == self.line.k:
                 self.apply(u)
