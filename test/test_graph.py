@@ -234,8 +234,8 @@ def test_realtime_mode_runs_on_wall_clock_and_reports_timing(tmp_path):
     assert applied.max() > 0.5, ("the inverter was never driven", metrics["timing"])
     assert flow[-1] > flow[0], "the realtime loop did not move the flow"
     assert metrics["u_max_abs"] <= 50.0  # the inverter's limit
-    # the bag keeps when each message was written (MCAP publish_time, the DDS source timestamp,
-    # as rosbag2 records it) beside when the recorder took it (log_time): on one host's clock the
+    # the bag keeps when each message was written (MCAP publish_time, the DDS source timestamp)
+    # beside when the recorder took it (log_time): on one host's clock the
     # sample's instant (its stamp) <= its publication <= its recording
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory

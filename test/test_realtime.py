@@ -294,7 +294,7 @@ def test_a_killed_node_ends_the_run_promptly_with_the_bag_finalized_naming_the_n
 
 
 def test_a_run_time_setpoint_change_rearms_the_envelope_and_is_reported_on_diagnostics(tmp_path):
-    """Realtime gmd-a (10 Hz), 16 s: `ros2 param set .../setpoint setpoint.value 12.0` after the
+    """Realtime gmd-a (10 Hz), 12 s: `ros2 param set .../setpoint setpoint.value 12.0` after the
     line runs. The setpoint node shapes the change (1 s asked; the pump needs ~51 s) and says why,
     the controller re-arms once and says so on /diagnostics, and controller/status carries the
     new segment (the metrics count one re-arm, from the bag)."""
@@ -303,7 +303,7 @@ def test_a_run_time_setpoint_change_rearms_the_envelope_and_is_reported_on_diagn
     from rclpy.parameter_client import AsyncParameterClient
 
     out = tmp_path / "run"
-    proc = start_run(out, "--scenario", "gmd-a", "--mode", "realtime", "--duration", "16")
+    proc = start_run(out, "--scenario", "gmd-a", "--mode", "realtime", "--duration", "12")
     try:
         wait_running(out)
         time.sleep(2.0)

@@ -94,9 +94,8 @@ class RecorderNode(GluepumpNode):
         """The writer of one topic; with ``source``, it also counts the messages that came from
         the line's publisher (``recorded_from_line``: what the loss check compares with what the
         line published, a stranger's messages on the topic are recorded but not counted there).
-        Each message is logged when taken and published (MCAP ``publish_time``, rosbag2's send
-        timestamp) when its publisher wrote it, as the DDS reports it (``info``; the take time
-        where it has none)."""
+        Each message is logged when taken, and published (MCAP ``publish_time``) when its
+        publisher wrote it, as the DDS reports it (``info``; the take time where it has none)."""
         def write(serialized: bytes, info: dict | None = None) -> None:
             now = time.time_ns()
             sent = info.get("source_timestamp") if info else None
