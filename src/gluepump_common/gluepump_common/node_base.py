@@ -22,8 +22,8 @@ Realtime at a line rate (a sample time of ``SLACK_MIN_DT_S`` or more) each node 
 when it has answered a sample (``await_next``): its housekeeping then stays out of the next
 sample's window, the garbage collector runs only there, and under SCHED_FIFO the node drops
 below the nodes the sample is still on. Each node's priority follows the sample path
-(``PATH_PRIORITY``): at 10 Hz on two cores that took the sensor-to-command p99 from 3.1 to
-about 2 ms (bench/results.md section 6).
+(``PATH_PRIORITY``): at 10 Hz on two cores that took the sensor-to-command p99 from 3.1 ms to
+1.97 ms in one 10 min run and 3.03 ms in another (bench/results.md section 6).
 """
 
 from __future__ import annotations
