@@ -28,6 +28,7 @@ below the nodes the sample is still on. Each node's priority follows the sample 
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -83,9 +84,8 @@ ACK_WAIT_S = 1.5
 #: the same after SIGTERM: the bringup stops a line whose node died (that reader never acks)
 FAST_ACK_WAIT_S = 0.3
 
-#: realtime at a sample time of at least this (s): the node keeps its sample path hot and its
-#: housekeeping in the slack between samples (``GluepumpNode.await_next``); at 1 kHz there is no
-#: slack to keep it in
+#: realtime at a sample time of at least this (s): the node keeps its housekeeping in the slack
+#: between samples (``GluepumpNode.await_next``); at 1 kHz there is no slack to keep it in
 SLACK_MIN_DT_S = 0.01
 #: housekeeping (parameter services, diagnostics, garbage collection) stays out of the window
 #: from QUIET_BEFORE_S before the awaited sample's instant until the node has answered it (at
@@ -95,9 +95,9 @@ QUIET_BEFORE_S, AWAITED_AFTER_S = 0.003, 0.02
 FULL_GC_PERIOD_S = 30.0
 
 #: realtime, SCHED_FIFO asked (GLUEPUMP_RT_PRIORITY = P): each node runs at P plus its
-#: ``PATH_PRIORITY``, so that whichever node the sample is at runs first (plant P+4, observers
-#: P+3, controller P+2, setpoint P+1, recorder P-1), and drops to P + OFF_PATH once it has
-#: answered its sample (``await_next``)
+#: ``PATH_PRIORITY``, so that whichever node the sample is at runs first (the plant's DDS
+#: threads P+4 and its loop P+1, observers P+3, controller P+2, setpoint P+1, recorder P-1), and
+#: drops to P + OFF_PATH once it has answered its sample (``await_next``)
 OFF_PATH = -1
 
 #: parameters a node may change at run time (all others are read-only)
@@ -207,6 +207,8 @@ class GluepumpNode(Node):
     #: realtime, SCHED_FIFO asked: the node's priority above GLUEPUMP_RT_PRIORITY, in the order
     #: the sample path runs (run_node)
     PATH_PRIORITY = 0
+    #: the node's own loop at this offset instead, below its DDS threads (None: the same)
+    LOOP_PRIORITY: int | None = None
 
     def __init__(self, name: str, params_file: str | None = None) -> None:
         super().__init__(name)
@@ -246,9 +248,9 @@ class GluepumpNode(Node):
         self._throttle: dict[str, float] = {}
         self.realtime_os: dict[str, str] = {}  # what the OS granted a realtime node (run_node)
         self._progress: ProgressWriter | None = None
+        self.sample_time = float(self.config.get("sample_time", 1e-3))
         # realtime with slack between samples (await_next): the awaited sample's window
-        self.slack_kept = (self.mode == "realtime" and float(self.config.get("sample_time", 1e-3)) >= SLACK_MIN_DT_S
-                           and os.environ.get("GLUEPUMP_RT_SLACK", "1") != "0")
+        self.slack_kept = self.mode == "realtime" and self.sample_time >= SLACK_MIN_DT_S
         self._awaited: tuple[float, float] | None = None  # (window start, end), monotonic s
         self._next_full_gc = 0.0
         self.path_priority = 0  # SCHED_FIFO priority granted on the sample path (run_node)
@@ -358,7 +360,7 @@ class GluepumpNode(Node):
         """The gate of one input: its source is the line's publisher of ``topic`` (none for
         a topic without a header, /clock)."""
         source = topic_source(topic, self.get_namespace(), self.run_id, self.shared_namespace)
-        return InputGate(source, convert, float(self.config.get("sample_time", 1e-3)), self.mode)
+        return InputGate(source, convert, self.sample_time, self.mode)
 
     def _intake(self, topic: str, convert, callback, serialized: bool = False):
         gate = self.input_gate(topic, convert)
@@ -484,8 +486,7 @@ class GluepumpNode(Node):
             # the nodes still on the path; the wait for the next sample restores the priority
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.off_path_priority))
             self._off_path = True
-        self._awaited = awaited_window(stamp_ns, float(self.config.get("sample_time", 1e-3)),
-                                       QUIET_BEFORE_S, AWAITED_AFTER_S)
+        self._awaited = awaited_window(stamp_ns, self.sample_time, QUIET_BEFORE_S, AWAITED_AFTER_S)
 
     def quiet(self, now: float) -> bool:
         """Whether housekeeping should wait: the awaited sample's window is open."""
@@ -494,8 +495,6 @@ class GluepumpNode(Node):
     def housekeeping_gc(self, now: float) -> None:
         """Realtime with slack: the garbage collector runs here, between samples, not wherever
         an allocation on the sample path happens to trigger it (run_node disables it)."""
-        import gc
-
         if now >= self._next_full_gc:
             gc.collect()
             self._next_full_gc = now + FULL_GC_PERIOD_S
@@ -726,7 +725,7 @@ def run_node(factory, argv: list[str] | None = None) -> int:
             # SCHED_FIFO, affinity, mlockall before rclpy starts its threads, so that Fast DDS's
             # receive threads inherit the policy; each optional, a refusal is reported
             base_priority, cpus, lock = realtime_request_from_env()
-            priority = path_priority(base_priority, getattr(factory, "PATH_PRIORITY", 0))
+            priority = path_priority(base_priority, factory.PATH_PRIORITY)
             granted = request_realtime(priority, cpus, lock)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -747,7 +746,7 @@ def run_node(factory, argv: list[str] | None = None) -> int:
             node.realtime_os = granted
             if granted.get("scheduler", "").startswith("SCHED_FIFO"):
                 node.path_priority, node.off_path_priority = priority, path_priority(base_priority, OFF_PATH)
-                loop = getattr(factory, "LOOP_PRIORITY", None)
+                loop = factory.LOOP_PRIORITY
                 if loop is not None:  # the node's loop below its DDS threads (which inherited ``priority``)
                     node.path_priority = path_priority(base_priority, loop)
                     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(node.path_priority))
@@ -759,8 +758,6 @@ def run_node(factory, argv: list[str] | None = None) -> int:
         if node._own_loop:
             next_service = 0.0
             if node.slack_kept:
-                import gc
-
                 gc.freeze()  # what start-up made is never collected again
                 gc.disable()  # collected in the slack (housekeeping_gc)
             while not node.done and stop["signal"] is None:

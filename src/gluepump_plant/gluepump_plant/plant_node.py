@@ -152,8 +152,9 @@ class PlantNode(GluepumpNode):
 
     def publish_sample(self) -> None:
         """Sample k: /clock (lockstep) and state first, what the next command waits for; then
-        flow and the truth of sample k - 1, which only the recorder reads (each publish costs
-        the plant's loop ~50 us of CPU with its readers matched: bench/results.md section 6)."""
+        flow and the truth of sample k - 1, which only the recorder reads (``publish_off_path``:
+        at once in lockstep, after the command in realtime; each publish costs the plant's loop
+        ~50 us of CPU with its readers matched: bench/results.md section 6)."""
         sample = self.line.sample()
         stamp = self.stamp_ns(sample.k)
         if self.mode == "lockstep":
@@ -171,8 +172,8 @@ class PlantNode(GluepumpNode):
     def publish_off_path(self) -> None:
         """Flow and the truth of the sample before: only the recorder (and a user's echo)
         read them. Realtime: once the sample's command is in (or at the next sample), so
-        that the plant, first in the sample path's priorities (PATH_PRIORITY), is idle while
-        the observers and the controller run."""
+        that the plant's loop does no work between the state and the command, while the
+        observers and the controller run (PATH_PRIORITY)."""
         if self.pending_flow is not None:
             values, stamp = self.pending_flow
             self.pending_flow = None
