@@ -31,6 +31,9 @@ Every graph run is the CLI (``python -m gluepump_bringup.run --scenario S --mode
 * CPU per node: /proc/<pid>/stat utime + stime of each node process (found by its command line,
   which holds RUN_DIR/params/<node>.yaml), polled every 0.1 s until it exits; reported over the
   run phase (CPU seconds / wall seconds of the run phase, 100 % = one core).
+* host steal (line rate): /proc/stat's ``steal`` polled with the CPU, over the run phase and its
+  worst 1 s window: time the hypervisor ran someone else while this VM's CPUs had work, which no
+  priority inside the VM can win back (the series is kept in RUN_DIR/host_steal.json).
 * recorder throughput: gluepump_bringup.recorder_node alone, and a publisher process that sends
   JointState samples at increasing rates (one topic per rate, 2 s each, the line's QoS); the
   bag's per-topic counts against the published counts. The throughput before a drop is the
@@ -78,6 +81,22 @@ def _proc_cpu(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime, stime (fields 14, 15)
 
 
+def host_steal_s() -> float:
+    """CPU time the hypervisor gave to others while this VM's CPUs wanted it (``steal`` in /proc/stat)."""
+    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    return int(fields[8]) / CLK_TCK  # cpu user nice system idle iowait irq softirq steal
+
+
+def steal_over(series: list[tuple[float, float]], t0: float, t1: float) -> dict:
+    """The host's steal in [t0, t1] from ``(wall time, steal s)`` samples: the total and the worst 1 s."""
+    times = np.array([p[0] for p in series])
+    steal = np.array([p[1] for p in series])
+    total = float(np.interp(t1, times, steal) - np.interp(t0, times, steal))
+    ends = np.arange(t0 + 1.0, t1 + 1e-9, 1.0)
+    worst = float(np.max(np.interp(ends, times, steal) - np.interp(ends - 1.0, times, steal))) if ends.size else total
+    return {"run_s": total, "worst_1s_ms": 1e3 * worst}
+
+
 def _find_nodes(params_dir: str, known: dict[int, str]) -> None:
     for entry in os.listdir("/proc"):
         if not entry.isdigit() or int(entry) in known:
@@ -101,6 +120,7 @@ def run_graph_cli(scenario: str, mode: str, duration: float, executor: str, run_
         cmd += ["--controller", controller]
     params_dir = str((run_dir / "params").resolve())
     series: dict[str, list[tuple[float, float]]] = {n: [] for n in NODE_NAMES}
+    steal: list[tuple[float, float]] = []
     pids: dict[int, str] = {}
     start = time.time()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(executor, domain),
@@ -108,6 +128,7 @@ def run_graph_cli(scenario: str, mode: str, duration: float, executor: str, run_
     while proc.poll() is None:
         _find_nodes(params_dir, pids)
         now = time.time()
+        steal.append((now, host_steal_s()))
         for pid, node in pids.items():
             cpu = _proc_cpu(pid)
             if cpu is not None:
@@ -132,6 +153,9 @@ def run_graph_cli(scenario: str, mode: str, duration: float, executor: str, run_
     except OSError:
         pass
     run_wall = (t_run1 - t_run0) if (t_run0 and t_run1) else None
+    host_steal = steal_over(steal, t_run0, t_run1) if run_wall and len(steal) > 1 else None
+    if steal:
+        (run_dir / "host_steal.json").write_text(json.dumps(steal))
     cpu = {}
     for node, pts in series.items():
         if not pts:
@@ -155,7 +179,7 @@ def run_graph_cli(scenario: str, mode: str, duration: float, executor: str, run_
         "messages_recorded": sum((metrics.get("messages_recorded") or {}).values()),
         "timing": metrics.get("timing"),
         "lockstep_latency_ms": (plant_report.get("timing") or {}).get("sensor_to_command_latency_ms"),
-        "cpu": cpu, "run_dir": str(run_dir), "stderr_tail": err.strip().splitlines()[-3:],
+        "cpu": cpu, "host_steal": host_steal, "run_dir": str(run_dir), "stderr_tail": err.strip().splitlines()[-3:],
     }
 
 
@@ -434,7 +458,10 @@ def main(argv: list[str] | None = None) -> int:
         r["sample_time_s"] = dt_of(args.scenario)
         print(f"realtime OS requests granted to the plant: {r['realtime_os']}")
         print("\n".join(realtime_rows([r])))
-        print(json.dumps({k: r[k] for k in ("timing", "cpu", "load_start_end", "status", "messages_lost")}))
+        steal = r["host_steal"] or {}
+        print(f"host steal over the run: {_f(steal.get('run_s'))} s, worst 1 s window {_f(steal.get('worst_1s_ms'), '.0f')} ms")
+        print(json.dumps({k: r[k] for k in ("timing", "cpu", "host_steal", "load_start_end", "status",
+                                            "messages_lost")}))
         return 0
     if args.focus:
         names = [n if n in list_scenarios() else n.removesuffix("-fast")

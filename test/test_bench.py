@@ -89,6 +89,18 @@ def test_bench_graph_lockstep_run_and_table(tmp_path):
     assert "real-time factor" in text and "| events |" in text
 
 
+def test_host_steal_over_the_run_and_its_worst_second():
+    import bench_graph
+
+    # steal grows 0.1 s per s of wall time, and 0.5 s within the second from 12 to 13
+    times = np.arange(0.0, 20.01, 0.1)
+    steal = 0.1 * times + 0.5 * np.clip(times - 12.0, 0.0, 1.0)
+    r = bench_graph.steal_over(list(zip(times, steal)), 10.0, 16.0)
+    assert r["run_s"] == pytest.approx(0.6 + 0.5)
+    assert r["worst_1s_ms"] == pytest.approx(600.0)
+    assert bench_graph.host_steal_s() >= 0.0
+
+
 def test_bench_shift_quick_every_controller(tmp_path):
     """The shift benchmark's short version: every feedback controller, its metrics and the
     section it writes into results.md (no timing asserted)."""
