@@ -95,7 +95,7 @@ def test_host_steal_over_the_run_and_its_worst_second():
     # steal grows 0.1 s per s of wall time, and 0.5 s within the second from 12 to 13
     times = np.arange(0.0, 20.01, 0.1)
     steal = 0.1 * times + 0.5 * np.clip(times - 12.0, 0.0, 1.0)
-    r = bench_graph.steal_over(list(zip(times, steal)), 10.0, 16.0)
+    r = bench_graph.steal_over(list(zip(times, steal, strict=True)), 10.0, 16.0)
     assert r["run_s"] == pytest.approx(0.6 + 0.5)
     assert r["worst_1s_ms"] == pytest.approx(600.0)
     assert bench_graph.host_steal_s() >= 0.0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -291,17 +291,24 @@ class Controller(ABC):
         if hasattr(self, "_yd_history"):
             self._yd_history.clear()
 
-    def predicted(self, inp: ControlInput) -> ControlInput:
-        """The input with the measured state one dead time ahead (``predictor``), else as is."""
-        if self.predictor is None or not inputs_finite(inp):
+    def predicted(self, inp: ControlInput, finite: bool | None = None) -> ControlInput:
+        """The input with the measured state one dead time ahead (``predictor``), else as is
+        (``finite``: ``inputs_finite(inp)``, when the caller has it)."""
+        if self.predictor is None or not (inputs_finite(inp) if finite is None else finite):
             return inp
-        return replace(inp, measured=self.predictor.predict(inp.measured))
+        # built directly: dataclasses.replace costs twice as much on the sample path
+        return ControlInput(inp.t, self.predictor.predict(inp.measured), inp.ref, inp.eso1, inp.eso2, inp.steps)
 
     def update(self, inp: ControlInput) -> ControlOutput:
         """One sample. Non-finite inputs give the safe command and leave the law's state
         (filters, integrators, observers) untouched, so one bad sample cannot latch it."""
-        out = self._update(self.predicted(inp))
-        self._integrate(inp, out)
+        finite = inputs_finite(inp)  # once per sample: the predictor, the law and the integral share it
+        predicted = self.predicted(inp, finite)
+        if predicted is not inp:  # the rest is checked; a prediction can still overflow
+            finite = all(map(math.isfinite, predicted.measured.tolist()))
+        out = self._update(predicted, finite)
+        if finite:
+            self._integrate(inp, out, finite=True)
         return out
 
     def follow_segment(self, ref: Reference) -> None:
@@ -317,9 +324,11 @@ class Controller(ABC):
         """Restart the law's envelope on ``ref``'s segment (a law without one has nothing to do)."""
         return None
 
-    def _integrate(self, inp: ControlInput, out: ControlOutput) -> None:
-        """Advance ``integral_action`` on the measured (not predicted) error of ``inp``."""
-        if self.integral_action.ki and "u_raw" in out.terms and np.ndim(out.u) == 0 and inputs_finite(inp):
+    def _integrate(self, inp: ControlInput, out: ControlOutput, finite: bool | None = None) -> None:
+        """Advance ``integral_action`` on the measured (not predicted) error of ``inp``
+        (``finite``: ``inputs_finite(inp)``, when the caller has it)."""
+        if (self.integral_action.ki and "u_raw" in out.terms and np.ndim(out.u) == 0
+                and (inputs_finite(inp) if finite is None else finite)):
             yd = inp.ref.yd
             if self.integral_delay:  # the reference one dead time back (before the run's start: the first)
                 self._yd_history.extend([yd] * inp.steps)
@@ -329,11 +338,12 @@ class Controller(ABC):
             e = float(inp.measured[0]) - yd
             self.integral_action.update(e, out.terms["u_raw"], out.u, self.dt * inp.steps)
 
-    def _update(self, inp: ControlInput) -> ControlOutput:
-        """``update`` on an input already predicted (every law's path: a new segment re-arms here)."""
+    def _update(self, inp: ControlInput, finite: bool | None = None) -> ControlOutput:
+        """``update`` on an input already predicted (every law's path: a new segment re-arms
+        here; ``finite``: ``inputs_finite(inp)``, when the caller has it)."""
         if inp.ref.segment != self.segment:
             self.follow_segment(inp.ref)
-        if not inputs_finite(inp):
+        if not (inputs_finite(inp) if finite is None else finite):
             out = ControlOutput(u=self.limits.safe_u, status=STATUS_NONFINITE)
         else:
             u, status, terms = self._law(inp)
