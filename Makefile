@@ -33,11 +33,13 @@ run: venv
 	@echo "[make] running the default loop (python -m gluepump_bringup.run: case2-sine, lockstep)"
 	@$(PY) -m gluepump_bringup.run
 
-# the unit suite on both cores (ROS-free, no timing), then the integration suite one test at a
-# time (realtime runs must not compete with each other), with its slowest tests listed
+# the unit suite on both cores (ROS-free, no timing); the integration tests that run nothing on
+# the wall clock two at a time (each worker its own ROS domain); then the wallclock ones alone
+# (realtime runs must not compete with each other: test/conftest.py marks them); slowest listed
 test: venv
 	$(PY) -m pytest -q -n 2 test/unit
-	$(PY) -m pytest -q -m "integration and not docs_expensive" --durations=30
+	$(PY) -m pytest -q -n 2 -m "integration and not docs_expensive and not wallclock" --durations=15
+	$(PY) -m pytest -q -m "integration and not docs_expensive and wallclock" --durations=25
 
 # the ROS-free suite (test/unit/: no ROS graph, no processes), under a minute
 test-unit: venv

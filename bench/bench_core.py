@@ -4,6 +4,7 @@
 update) in microseconds, for ppc_smdsc and every rival of gluepump_controller.registry.
 
     .venv/bin/python bench/bench_core.py [--quick] [--scenario case2-sine] [--repeats N]
+    .venv/bin/python bench/bench_core.py --cold [--scenario gmd-a] [--controller C]
 
 Realistic states: the scenario is simulated once per controller (gluepump_bringup.simulate);
 then fresh ESOs and a fresh controller are fed that trajectory's measured states and setpoints
@@ -12,6 +13,13 @@ steady state). Each control sample is timed on its own (time.perf_counter_ns aro
 the timer's own cost is measured and subtracted); a repeat is one replay of the whole run.
 Reported: median and p99 over every sample of every repeat, the spread of the per-repeat
 medians (min..max), and the timeit-style mean (total loop time / samples, no per-call timer).
+
+``--cold``: the controller's update alone (no observers), hot (back to back) and cold (a
+``FLUSH_BYTES`` array read and written between calls, so that the caches hold none of the law's
+code or data, as after the 100 ms a 10 Hz line sleeps between samples while other processes
+run): the inputs of ``COLD_SAMPLES`` samples of the scenario's closed loop are recorded, and the
+last ``COLD_TIMED`` of them are replayed into the same controller, hot then cold, ``--repeats``
+times (default 3); the median per pass.
 """
 
 from __future__ import annotations
@@ -113,6 +121,54 @@ def bench_controller(scenario: Scenario, controller: str, repeats: int, duration
     }
 
 
+#: what is read and written between two cold calls: more than this machine's caches hold
+FLUSH_BYTES = 32 * 2**20
+COLD_SAMPLES, COLD_TIMED = 2500, 500
+
+
+def cold_law(scenario: Scenario, controller: str, repeats: int = 3, samples: int = COLD_SAMPLES,
+             timed: int = COLD_TIMED) -> dict:
+    """The controller's ``update`` per sample, hot and with the caches flushed (``--cold``)."""
+    from gluepump_bringup.simulate import closed_loop
+
+    ctrl = scenario.build_controller(controller)
+    inputs: list[ControlInput] = []
+
+    def record(inp: ControlInput):
+        inputs.append(inp)
+        return ctrl.update(inp)
+
+    for _ in closed_loop(scenario, scenario.build_line(), ctrl, samples, command=record):
+        pass
+    flush = np.ones(FLUSH_BYTES // 8)
+    clock = time.perf_counter_ns
+    passes: dict[str, list[float]] = {"hot": [], "cold": []}
+    gc.disable()
+    try:
+        for _ in range(repeats):
+            for kind in passes:
+                times = []
+                for inp in inputs[-timed:]:
+                    if kind == "cold":
+                        flush.sum()
+                        flush[::7] += 1.0
+                    a = clock()
+                    ctrl.update(inp)
+                    times.append(clock() - a)
+                passes[kind].append(float(np.median(times)) / 1e3)
+    finally:
+        gc.enable()
+    return {"scenario": scenario.name, "controller": controller, "timed": min(timed, len(inputs)),
+            "hot_us": passes["hot"], "cold_us": passes["cold"]}
+
+
+def cold_table(res: dict) -> str:
+    return "\n".join([
+        f"{res['controller']} on {res['scenario']}: `update` per sample, median of {res['timed']} samples per pass",
+        "", "| pass | median us per repeat |", "|---|---|",
+        *(f"| {kind} | {', '.join(f'{v:.1f}' for v in res[f'{kind}_us'])} |" for kind in ("hot", "cold"))])
+
+
 def run(quick: bool = False, scenario: str = "case2-sine", repeats: int | None = None) -> dict:
     sc = Scenario.load(scenario)
     duration = 1.0 if quick else None
@@ -148,10 +204,16 @@ def table(res: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--scenario", default="case2-sine")
+    parser.add_argument("--scenario", default=None, help="default case2-sine (--cold: gmd-a, the 10 Hz line)")
     parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--cold", action="store_true", help="the update alone, hot and with the caches flushed")
+    parser.add_argument("--controller", default=None, help="--cold: the controller (default: the scenario's)")
     args = parser.parse_args(argv)
-    print(table(run(args.quick, args.scenario, args.repeats)))
+    if args.cold:
+        sc = Scenario.load(args.scenario or "gmd-a")
+        print(cold_table(cold_law(sc, args.controller or sc.controller, args.repeats or 3)))
+        return 0
+    print(table(run(args.quick, args.scenario or "case2-sine", args.repeats)))
     return 0
 
 

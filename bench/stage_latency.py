@@ -13,7 +13,10 @@ take adds the same to each). Percentiles over the run, in ms.
 The recorder also keeps when each message was written by its publisher (MCAP publish_time,
 the DDS source timestamp), so the second table splits the path sample by sample without the
 recorder's own take in it: from the plant's state to each observer's estimate, from the later
-estimate to the controller's command.
+estimate to the controller's command. The third takes the slowest samples (the top
+``--slowest`` share by state -> command, default 2 %) and shows which stage grew in them: each
+hop's median there against its median over all samples, and in how many of them each stage
+(the observers, the controller) had the largest excess.
 """
 
 from __future__ import annotations
@@ -88,6 +91,42 @@ def hop_table(delays: dict[str, np.ndarray]) -> list[str]:
     return lines
 
 
+#: the per-sample path split into stages: (label, from topics (the latest of), to topic)
+SLOW_STAGES = (("observers (state -> later estimate)", ("state",), ("observers/eso1", "observers/eso2")),
+               ("controller (later estimate -> command)", ("observers/eso1", "observers/eso2"),
+                ("inverter/frequency_cmd",)))
+
+
+def slowest_samples(sent: dict[str, dict[int, int]], share: float = 0.02) -> dict:
+    """Over the samples with every message of the path: the stages' delays (``SLOW_STAGES``,
+    ms) at the median of all samples and of the slowest ``share`` by state -> command, and per
+    stage the number of slow samples in which its excess over its own median is the largest."""
+    topics = ("state", "observers/eso1", "observers/eso2", "inverter/frequency_cmd")
+    keys = [k for k in sent["inverter/frequency_cmd"] if all(k in sent[t] for t in topics)]
+    if not keys:
+        return {"samples": 0}
+    stages = np.array([[(max(sent[t][k] for t in to) - max(sent[f][k] for f in src)) / 1e6
+                        for _, src, to in SLOW_STAGES] for k in keys])
+    total = stages.sum(axis=1)  # state -> command
+    slow = stages[total >= np.quantile(total, 1.0 - share)]
+    median, slow_median = np.median(stages, axis=0), np.median(slow, axis=0)
+    largest = np.argmax(slow - median, axis=1)
+    return {"samples": len(keys), "slow": len(slow), "median_ms": median.tolist(),
+            "slow_median_ms": slow_median.tolist(),
+            "largest_excess": [int(np.sum(largest == i)) for i in range(len(SLOW_STAGES))]}
+
+
+def slowest_table(res: dict, share: float) -> list[str]:
+    if not res["samples"]:
+        return ["no sample has every message of the path"]
+    lines = [f"| stage | p50 over all {res['samples']} samples ms | p50 over the slowest {100 * share:g} % "
+             f"({res['slow']}) ms | slow samples where it grew most |", "|---|---:|---:|---:|"]
+    for (label, _, _), a, b, n in zip(SLOW_STAGES, res["median_ms"], res["slow_median_ms"], res["largest_excess"],
+                                      strict=True):
+        lines.append(f"| {label} | {a:.2f} | {b:.2f} | {n} |")
+    return lines
+
+
 def table(delays: dict[str, np.ndarray]) -> list[str]:
     lines = ["| stage (topic) | messages | after the sample instant p50 / p99 / max ms | added by the stage p50 ms |",
              "|---|---:|---:|---:|"]
@@ -109,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("run_dir", type=Path)
     p.add_argument("--namespace", default="/gluepump")
+    p.add_argument("--slowest", type=float, default=0.02, help="the slowest samples' share (default 0.02)")
     args = p.parse_args(argv)
     bag = args.run_dir / "bag"
     if not bag.is_dir():
@@ -117,7 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     ns = args.namespace.rstrip("/")
     print("\n".join(table(stage_delays_ms(bag, ns))))
     print()
-    print("\n".join(hop_table(hop_delays_ms(publish_times_ns(bag, ns)))))
+    sent = publish_times_ns(bag, ns)
+    print("\n".join(hop_table(hop_delays_ms(sent))))
+    print()
+    print("\n".join(slowest_table(slowest_samples(sent, args.slowest), args.slowest)))
     return 0
 
 

@@ -77,6 +77,17 @@ def test_batch_of_one_equals_the_scalar_run_closely():
         assert res["eps_max_abs"][r] == pytest.approx(m["eps_max_abs"], rel=1e-9)
 
 
+def test_bench_core_cold_times_the_update_hot_and_flushed():
+    import bench_core
+
+    from gluepump_bringup.scenario import Scenario
+
+    res = bench_core.cold_law(Scenario.load("gmd-a"), "ppc_smdsc", repeats=1, samples=60, timed=20)
+    assert res["timed"] == 20 and len(res["hot_us"]) == len(res["cold_us"]) == 1
+    assert all(v > 0 for v in res["hot_us"] + res["cold_us"])
+    assert "| cold |" in bench_core.cold_table(res)
+
+
 def test_bench_graph_lockstep_run_and_table(tmp_path):
     import bench_graph
 
@@ -147,3 +158,26 @@ def test_stage_latency_reads_each_stage_delay_from_a_bag(tmp_path):
     text = "\n".join(stage_latency.table(got))
     assert "| command (controller) (`inverter/frequency_cmd`) | 20 | 3.50 / 3.50 / 3.50 | +1.50 |" in text, text
     assert stage_latency.main([str(tmp_path / "nothing")]) == 2
+
+
+def test_the_slowest_samples_name_the_stage_that_grew():
+    """Publish times whose stages are known: the observers 0.4 ms, the controller 0.7 ms; in
+    the two slowest of 100 samples the controller took 1 ms more, in a third the observers
+    0.5 ms more (not among the slowest 2 %)."""
+    import stage_latency
+
+    sent = {t: {} for t in ("state", "observers/eso1", "observers/eso2", "inverter/frequency_cmd")}
+    for k in range(100):
+        state = k * 100_000_000
+        later = state + (900_000 if k == 50 else 400_000)
+        sent["state"][k] = state
+        sent["observers/eso1"][k], sent["observers/eso2"][k] = later, later - 100_000
+        sent["inverter/frequency_cmd"][k] = later + (1_700_000 if k >= 98 else 700_000)
+    sent["observers/eso1"].pop(10)  # a sample without every message of the path is left out
+    res = stage_latency.slowest_samples(sent, 0.02)
+    assert res["samples"] == 99 and res["slow"] == 2
+    np.testing.assert_allclose(res["median_ms"], [0.4, 0.7])
+    np.testing.assert_allclose(res["slow_median_ms"], [0.4, 1.7])
+    assert res["largest_excess"] == [0, 2]
+    assert "| controller (later estimate -> command) | 0.70 | 1.70 | 2 |" in "\n".join(
+        stage_latency.slowest_table(res, 0.02))

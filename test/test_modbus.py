@@ -42,6 +42,8 @@ from support.modbus import GMD_F, GMD_K, MAP_FILE, CuttableProxy, mutated_map
 from support.net import free_port
 from support.ros import Intruder, SpinningNode, joint_state
 
+pytestmark = pytest.mark.wallclock  # the drive's and the driver's time-outs run on the wall clock
+
 NS = "/modbus_test"
 
 

@@ -9,11 +9,14 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from gluepump_bringup.bagtrace import trace_from_bag
 
 from support.net import free_port
 from support.runs import finish, start_run
+
+pytestmark = pytest.mark.wallclock  # the Modbus line runs in realtime
 
 
 def test_the_line_runs_over_modbus_with_the_driver_in_place_of_the_plant(tmp_path):

@@ -27,6 +27,8 @@ import network as net  # bench/network.py
 
 from gluepump_bringup.bag import read_bag
 
+pytestmark = pytest.mark.wallclock  # a link with real loss and delay on the wall clock
+
 NS = "/gluepump"
 LOSS_RATES = (0, 5)  # (bench/network.py runs 1 % too; here the CI's 20 min keep two)
 DURATION_S = 6.0

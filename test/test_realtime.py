@@ -28,6 +28,8 @@ from gluepump_common.realtime import (
 
 from support.runs import decode_bag, finish, node_pids, start_run, wait_running
 
+pytestmark = pytest.mark.wallclock  # realtime runs: wall-clock periods, latency and stalls are what they check
+
 NS = "/gluepump"
 PLANT_TOPICS = ("flow", "state", "plant/truth", "inverter/frequency")
 
