@@ -8,7 +8,7 @@
 - test/support/: helpers shared by test files (no test file imports another).
 
 An integration test is also marked ``wallclock`` when it runs on the wall clock or times
-something (realtime mode, a SIGSTOP, a sleep, a clock read: ``WALLCLOCK_SIGNS`` in its own
+something (realtime mode, a SIGSTOP, a sleep, a clock read: support.suite's ``WALLCLOCK_SIGNS`` in its own
 source or in a fixture it uses, or a ``pytestmark`` of its module). ``make test`` runs the
 others two at a time (lockstep and headless runs give the same result however slowly they
 run) and the ``wallclock`` ones alone, after them, so that no neighbour changes what they measure.
@@ -19,54 +19,19 @@ loopback, so runs on the same machine never see each other.
 
 from __future__ import annotations
 
-import inspect
 import os
 import sys
 from pathlib import Path
 
 import pytest
 
-
-def own_domain() -> int:
-    """A domain of our own (0..101 keep Fast DDS's ports valid): ``GLUEPUMP_TEST_DOMAIN`` if
-    set, else 1..100 by the process id; under pytest-xdist, by the session's process id, plus
-    the worker's number, so that the workers of one session never share a domain."""
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
-    index = int(worker[2:]) if worker.startswith("gw") else 0
-    pinned = os.environ.get("GLUEPUMP_TEST_DOMAIN")
-    if pinned:
-        return int(pinned) + index
-    return 1 + ((os.getppid() if worker else os.getpid()) + index) % 100
-
+from support.suite import own_domain, runs_on_the_wall_clock
 
 os.environ["ROS_DOMAIN_ID"] = str(own_domain())
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 UNIT = Path(__file__).resolve().parent / "unit"
-
-#: what in a test's source (or its fixtures') says it runs on the wall clock or times something
-WALLCLOCK_SIGNS = ("realtime", "SIGSTOP", "time.monotonic", "time.sleep", "time.time", "perf_counter")
-
-
-def runs_on_the_wall_clock(item: pytest.Item) -> bool:
-    """Whether ``item`` shows a ``WALLCLOCK_SIGNS`` in its function or in a fixture it uses
-    (a source that cannot be read counts as one: when in doubt, run alone)."""
-    funcs = [getattr(item, "function", None)]
-    fixture_info = getattr(item, "_fixtureinfo", None)  # pytest's own: the fixtures' definitions
-    if fixture_info is None:
-        return True
-    funcs += [d.func for defs in fixture_info.name2fixturedefs.values() for d in defs]
-    for func in funcs:
-        if func is None or getattr(func, "__module__", "").startswith(("_pytest", "pytest", "xdist")):
-            continue  # pytest's own fixtures (tmp_path, monkeypatch, ...)
-        try:
-            source = inspect.getsource(func)
-        except (OSError, TypeError):
-            return True
-        if any(sign in source for sign in WALLCLOCK_SIGNS):
-            return True
-    return False
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from conftest import own_domain
+from support.suite import own_domain
 
 ROOT_FILES = ("test/test_graph.py", "test/test_faults.py", "test/test_realtime.py")
 
