@@ -23,7 +23,7 @@ when it has answered a sample (``await_next``): its housekeeping then stays out 
 sample's window, the garbage collector runs only there, and under SCHED_FIFO the node drops
 below the nodes the sample is still on. Each node's priority follows the sample path
 (``PATH_PRIORITY``): at 10 Hz on two cores that took the sensor-to-command p99 from 3.1 ms to
-1.97 ms in one 10 min run and 3.03 ms in another (bench/results.md section 6).
+1.93 ms over 1 h and 1.68-3.03 ms in 10 min runs (bench/results.md section 6).
 """
 
 from __future__ import annotations

@@ -302,13 +302,12 @@ class Controller(ABC):
     def update(self, inp: ControlInput) -> ControlOutput:
         """One sample. Non-finite inputs give the safe command and leave the law's state
         (filters, integrators, observers) untouched, so one bad sample cannot latch it."""
-        finite = inputs_finite(inp)  # once per sample: the predictor, the law and the integral share it
-        predicted = self.predicted(inp, finite)
-        if predicted is not inp:  # the rest is checked; a prediction can still overflow
-            finite = all(map(math.isfinite, predicted.measured.tolist()))
-        out = self._update(predicted, finite)
-        if finite:
-            self._integrate(inp, out, finite=True)
+        given = inputs_finite(inp)  # once per sample: the predictor, the law and the integral share it
+        predicted = self.predicted(inp, given)
+        # the rest was checked with the input; a prediction can still overflow
+        usable = given and (predicted is inp or all(map(math.isfinite, predicted.measured.tolist())))
+        out = self._update(predicted, usable)
+        self._integrate(inp, out, finite=given)
         return out
 
     def follow_segment(self, ref: Reference) -> None:
